@@ -81,7 +81,8 @@ class Recording:
 
     def missing_per_marker(self) -> np.ndarray:
         """Frames in which each marker is missing, shape ``(markers,)``."""
-        return np.isnan(self.positions_mm).any(axis=2).sum(axis=0)
+        missing: np.ndarray = np.isnan(self.positions_mm).any(axis=2).sum(axis=0)
+        return missing
 
     def summary(self) -> dict[str, Any]:
         """A JSON-ready description of what was read (no trajectories)."""
