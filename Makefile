@@ -1,0 +1,44 @@
+# The commands the README names. Everything installs into .venv from the lock file.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: test lint unit bench demo lock clean
+
+$(BIN)/.installed: pyproject.toml requirements.lock
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps -e .
+	touch $@
+
+## The whole suite: lint, types, then every test (what .ci/run calls).
+test: lint unit
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check services api worker tests benchmarks
+	$(BIN)/ruff format --check services api worker tests benchmarks
+	$(BIN)/mypy
+
+unit: $(BIN)/.installed
+	$(BIN)/python -m pytest
+
+## Benchmarks, outside the default suite.
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/bench_indicators.py
+	$(BIN)/python benchmarks/bench_parse.py
+
+## Two synthetic rowing recordings, compared.
+demo: $(BIN)/.installed
+	mkdir -p data/demo
+	$(BIN)/c3dsim synth data/demo/reference.c3d --strokes 10 --seed 1
+	$(BIN)/c3dsim synth data/demo/candidate.c3d --strokes 10 --seed 2 --noise 2
+	$(BIN)/c3dsim compare data/demo/reference.c3d data/demo/candidate.c3d
+
+## Re-pin every dependency after changing pyproject.toml.
+lock:
+	rm -rf /tmp/c3dsim-lock && $(PYTHON) -m venv /tmp/c3dsim-lock
+	/tmp/c3dsim-lock/bin/pip install --quiet -e '.[dev]'
+	/tmp/c3dsim-lock/bin/pip freeze --exclude-editable | grep -v '^-e' > requirements.lock
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
