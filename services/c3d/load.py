@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 
 from services.c3d import ezc3d_backend, pyc3d_backend
 from services.c3d.build import build_recording
-from services.c3d.errors import C3DError, UnreadableC3D, UnsupportedC3D
+from services.c3d.errors import C3DError, ReaderOutOfMemory, UnreadableC3D, UnsupportedC3D
 from services.c3d.header import Header, check_complete, read_header
 from services.c3d.raw import RawC3D
 from services.c3d.recording import Recording
@@ -25,43 +26,90 @@ def _declared(raw: RawC3D, group: str, name: str) -> int | None:
     return None if value is None else int(value)
 
 
+def _analog_per_frame(raw: RawC3D) -> int | None:
+    """Analog samples per point frame, all channels, as the parameters declare them."""
+    channels = raw.first_number("ANALOG", "USED")
+    analog_rate = raw.first_number("ANALOG", "RATE")
+    point_rate = raw.first_number("POINT", "RATE")
+    if not channels or not analog_rate or not point_rate:
+        return None
+    return int(channels) * round(analog_rate / point_rate)
+
+
 def _read_raw(path: str | os.PathLike[str], header: Header) -> tuple[RawC3D, list[str]]:
     try:
         return ezc3d_backend.read_raw(path, processor=header.processor, storage=header.storage)
-    except C3DError:
+    except (C3DError, MemoryError):
         raise
     except Exception as primary:
         # ezc3d refuses some valid files (SGI/MIPS byte order, a float OFFSET,
-        # a duplicated parameter); the pure-Python reader handles those.
+        # a duplicated parameter), and on some non-standard ones it allocates
+        # until the sandbox's memory limit stops it (std::bad_alloc through
+        # SWIG; a 0.6 MB BKIN export). The pure-Python reader handles those.
+        out_of_memory = "bad_alloc" in str(primary)
         reason = str(primary).split("\n")[0].strip() or type(primary).__name__
         log.info(
             "ezc3d refused the file; trying the fallback reader",
             extra={"event": "c3d.fallback", "path": os.fspath(path), "ezc3d_error": reason},
         )
         try:
-            raw = pyc3d_backend.read_raw(path, processor=header.processor, storage=header.storage)
+            raw, notes = pyc3d_backend.read_raw(
+                path, processor=header.processor, storage=header.storage
+            )
         except Exception as fallback:
+            detail = f"{type(fallback).__name__}: {fallback}"
+            if out_of_memory:
+                raise ReaderOutOfMemory(
+                    "the C3D reader ran out of memory on this file, whose declared sizes "
+                    f"are probably corrupt (fallback reader: {detail})"
+                ) from fallback
             if header.processor == "mips":
                 raise UnsupportedC3D(
-                    "unsupported processor type: SGI/MIPS files could not be read "
-                    f"({type(fallback).__name__}: {fallback})"
+                    f"unsupported processor type: SGI/MIPS files could not be read ({detail})"
                 ) from fallback
             raise UnreadableC3D(f"the C3D reader rejected this file: {reason}") from primary
-        return raw, [f"read with the fallback reader ({pyc3d_backend.READER}); ezc3d: {reason}"]
+        return raw, [
+            f"read with the fallback reader ({pyc3d_backend.READER}); ezc3d: {reason}",
+            *notes,
+        ]
 
 
-def load_recording(path: str | os.PathLike[str]) -> Recording:
-    """Parse ``path`` and interpret it; raises a ``C3DError`` subclass on bad input."""
+RawReader = Callable[[str | os.PathLike[str], Header], tuple[RawC3D, list[str]]]
+
+
+def _fallback_only(path: str | os.PathLike[str], header: Header) -> tuple[RawC3D, list[str]]:
+    raw, notes = pyc3d_backend.read_raw(path, processor=header.processor, storage=header.storage)
+    return raw, [f"read with the fallback reader ({pyc3d_backend.READER})", *notes]
+
+
+def _load(path: str | os.PathLike[str], read: RawReader) -> Recording:
     header = read_header(path)
     file_size = os.path.getsize(path)
-    # Check the header's own declaration before handing the bytes to a reader.
+    # Check the header's own declaration before handing the bytes to a reader,
+    # then again with what the parameters add.
     check_complete(header, file_size=file_size, point_frames=None)
-    raw, warnings = _read_raw(path, header)
+    raw, warnings = read(path, header)
     check_complete(
         header,
         file_size=file_size,
         point_frames=_declared(raw, "POINT", "FRAMES"),
         point_used=_declared(raw, "POINT", "USED"),
         data_start=_declared(raw, "POINT", "DATA_START"),
+        analog_per_frame=_analog_per_frame(raw),
     )
     return build_recording(raw, warnings=warnings)
+
+
+def load_recording(path: str | os.PathLike[str]) -> Recording:
+    """Parse ``path`` and interpret it; raises a ``C3DError`` subclass on bad input."""
+    return _load(path, _read_raw)
+
+
+def load_recording_with_fallback_reader(path: str | os.PathLike[str]) -> Recording:
+    """Like ``load_recording``, with the pure-Python reader only.
+
+    For files on which ezc3d runs out of time: it spends over 30 s in system
+    calls on some non-standard files (a 0.6 MB BKIN Dexterit-E export) that
+    the fallback reads in 0.1 s.
+    """
+    return _load(path, _fallback_only)

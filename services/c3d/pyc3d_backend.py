@@ -8,6 +8,7 @@ parameter name). The ``c3d`` package reads those.
 from __future__ import annotations
 
 import os
+import warnings
 from importlib.metadata import version
 
 import c3d
@@ -35,7 +36,22 @@ def _param_value(param: c3d.Param) -> ParamValue | None:
     return None
 
 
-def read_raw(path: str | os.PathLike[str], *, processor: str, storage: str) -> RawC3D:
+def read_raw(
+    path: str | os.PathLike[str], *, processor: str, storage: str
+) -> tuple[RawC3D, list[str]]:
+    """Parse ``path`` with the ``c3d`` package. Returns the raw data and its warnings.
+
+    The package reports what it works around (a missing parameter, an early
+    end of file) through ``warnings.warn``; those become recording warnings.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        raw = _read(path, processor=processor, storage=storage)
+    notes = [" ".join(str(w.message).split()) for w in caught]
+    return raw, list(dict.fromkeys(notes))
+
+
+def _read(path: str | os.PathLike[str], *, processor: str, storage: str) -> RawC3D:
     with open(path, "rb") as handle:
         reader = c3d.Reader(handle)
         params: dict[str, dict[str, ParamValue]] = {}
