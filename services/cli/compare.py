@@ -1,0 +1,134 @@
+"""``c3dsim compare REF.c3d CAND.c3d``: how similar are the two recorded movements."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from services.cli.common import BadInput, number, print_json, table
+
+
+def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = commands.add_parser(
+        "compare",
+        help="compare two recordings (Pearson r, MSE, RMSE)",
+        description="Compare the marker trajectories of two C3D files, frame by frame, "
+        "over the markers they share.",
+    )
+    parser.add_argument("reference", type=Path, metavar="REF.c3d")
+    parser.add_argument("candidate", type=Path, metavar="CAND.c3d")
+    parser.add_argument("--json", action="store_true", help="print the full result as JSON")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported on use: the reader and the indicators are the slow imports, and
+    # --help or synth need neither.
+    from services.cli.reading import read_recording
+    from services.indicators import NothingToCompare, compare
+
+    reference = read_recording(args.reference)
+    candidate = read_recording(args.candidate)
+    try:
+        result = compare(reference, candidate).to_dict()
+    except NothingToCompare as exc:
+        raise BadInput(str(exc)) from exc
+    if args.json:
+        print_json(result)
+    else:
+        print("\n".join(render(result, reference=args.reference, candidate=args.candidate)))
+    return 0
+
+
+def _undefined(entry: dict[str, Any], name: str) -> str:
+    reason = (entry.get("undefined") or {}).get(name)
+    return f"n/a ({reason})" if reason else "n/a"
+
+
+def _indicator(entry: dict[str, Any], name: str, spec: str, unit: str = "") -> str:
+    value = entry.get(name)
+    if value is None:
+        return _undefined(entry, name)
+    return number(value, spec) + unit
+
+
+def render(result: dict[str, Any], *, reference: Path, candidate: Path) -> list[str]:
+    """The human-readable report of ``ComparisonResult.to_dict()``."""
+    pooled = dict(result["indicators"], undefined=result.get("undefined"))
+    lines = []
+    for role, path in (("reference", reference), ("candidate", candidate)):
+        info = result.get(role) or {}
+        lines.append(
+            f"{role:<10} {path}: {info.get('frames', '?')} frames at "
+            f"{number(info.get('rate_hz'), 'g')} Hz, {info.get('markers', '?')} markers"
+        )
+    lines += [
+        f"compared   {result['frames_compared']} frames x {result['markers_compared']} markers, "
+        f"coverage {number(result['coverage'] * 100.0, '.1f')}%",
+        "",
+        f"pearson r  {_indicator(pooled, 'pearson', '.6f')}",
+        f"MSE        {_indicator(pooled, 'mse', '.6g', ' mm^2')}",
+        f"RMSE       {_indicator(pooled, 'rmse', '.6g', ' mm')}",
+    ]
+    if result.get("anticorrelated"):
+        lines.append("the movements are anticorrelated (r < 0): mirrored or reversed?")
+    per_axis = result.get("per_axis") or {}
+    if per_axis:
+        lines.append("per axis")
+        rows = [
+            [
+                axis,
+                f"r {_indicator(values, 'pearson', '.6f')}",
+                f"MSE {_indicator(values, 'mse', '.6g', ' mm^2')}",
+                f"RMSE {_indicator(values, 'rmse', '.6g', ' mm')}",
+            ]
+            for axis, values in per_axis.items()
+        ]
+        lines += table(["", "", "", ""], rows)[1:]
+
+    lines += _listing("warnings", result.get("warnings") or [])
+    unmatched = result.get("unmatched") or {}
+    for role in ("reference", "candidate"):
+        labels = unmatched.get(role) or []
+        if labels:
+            lines += ["", f"only in the {role} ({len(labels)}): {', '.join(labels)}"]
+    set_aside = result.get("set_aside") or {}
+    for role in ("reference", "candidate"):
+        points = set_aside.get(role) or []
+        if points:
+            described = ", ".join(f"{p['label']} ({p['reason']})" for p in points)
+            lines += ["", f"set aside in the {role} ({len(points)}): {described}"]
+
+    markers = result.get("per_marker") or []
+    if markers:
+        rows = [
+            [
+                m["label"],
+                number(m.get("pearson"), ".6f"),
+                number(m.get("mse"), ".6g"),
+                number(m.get("rmse"), ".6g"),
+                str(m.get("frames", "")),
+                _reasons(m),
+            ]
+            for m in markers
+        ]
+        lines += ["", "per marker"]
+        lines += table(["label", "r", "MSE mm^2", "RMSE mm", "frames", "n/a because"], rows)
+    return lines
+
+
+_SHOWN = ("pearson", "mse", "rmse")
+
+
+def _reasons(marker: dict[str, Any]) -> str:
+    # Last column, so one long reason does not widen every row; only for the
+    # columns shown (``undefined`` also explains the per-axis values).
+    undefined = marker.get("undefined") or {}
+    return "; ".join(f"{name}: {undefined[name]}" for name in _SHOWN if name in undefined)
+
+
+def _listing(title: str, items: list[str]) -> list[str]:
+    if not items:
+        return []
+    return ["", f"{title} ({len(items)})", *(f"  - {item}" for item in items)]
