@@ -11,7 +11,7 @@ import json
 import struct
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -31,7 +31,7 @@ def _c3d_files(corpus: Path) -> list[Path]:
 
 
 @pytest.fixture(scope="module")
-def sweep(corpus: Path) -> Iterator[dict[str, Recording | C3DError]]:
+def sweep(corpus: Path, report: Callable[[str], None]) -> Iterator[dict[str, Recording | C3DError]]:
     outcomes: dict[str, Recording | C3DError] = {}
     started = time.perf_counter()
     with ReaderSandbox(timeout_s=TIMEOUT_S, on_timeout=FALLBACK_TARGET) as sandbox:
@@ -45,7 +45,7 @@ def sweep(corpus: Path) -> Iterator[dict[str, Recording | C3DError]]:
             assert time.perf_counter() - begun < 2 * TIMEOUT_S + 5, path
     counts = Counter("loaded" if isinstance(o, Recording) else o.code for o in outcomes.values())
     summary = {"files": len(outcomes), "seconds": round(time.perf_counter() - started, 1)}
-    print("\ncorpus sweep:", json.dumps({**summary, **counts}))
+    report("corpus sweep: " + json.dumps({**summary, **counts}))
     yield outcomes
 
 

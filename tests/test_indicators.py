@@ -397,3 +397,13 @@ def test_low_coverage_is_a_warning() -> None:
     result = compare(recording(x, ["A", "B"]), recording(y, ["A", "B"]))
     assert result.coverage == pytest.approx(0.3)
     assert any("30%" in w for w in result.warnings)
+
+
+def test_reading_warnings_of_either_recording_are_carried_into_the_result() -> None:
+    reference = recording(moving(np.random.default_rng(4), 50, 2), ["A", "B"])
+    reference = dataclasses.replace(reference, warnings=("POINT:UNITS is empty",))
+    candidate = dataclasses.replace(reference, warnings=("read leniently",))
+    assert compare(reference, candidate).warnings == (
+        "reference: POINT:UNITS is empty",
+        "candidate: read leniently",
+    )

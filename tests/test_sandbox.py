@@ -81,6 +81,23 @@ def test_hanging_reader_times_out_within_the_limit_and_the_next_read_works() -> 
 
 
 @pytest.mark.timeout(60)
+def test_a_timeout_is_retried_once_with_the_on_timeout_target() -> None:
+    small = "tests.sandbox_targets:small_recording"
+    with ReaderSandbox(timeout_s=1.0, target=BY_NAME, on_timeout=small) as box:
+        recording = box.read("sleep.c3d")
+        assert recording.warnings == (
+            "the primary reader did not finish within 1 s",
+            os.path.abspath("sleep.c3d"),
+        )
+    # When the retry fails too, the caller sees the original timeout.
+    with (
+        ReaderSandbox(timeout_s=1.0, target=BY_NAME, on_timeout=BY_NAME) as box,
+        pytest.raises(ReaderTimeout, match="did not finish within 1 s"),
+    ):
+        box.read("sleep.c3d")
+
+
+@pytest.mark.timeout(60)
 def test_busy_reader_is_stopped_by_the_cpu_limit() -> None:
     with ReaderSandbox(timeout_s=30, cpu_s=1, target=BY_NAME) as box:
         started = time.monotonic()

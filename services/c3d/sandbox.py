@@ -12,8 +12,8 @@ Python start-up. The parent itself is never forked (it may be a threaded web
 or queue worker, where fork() is unsafe), and the fork server is started with
 none of the parent's file descriptors, so the child inherits no sockets.
 
-Large arrays come back through anonymous shared memory (memfd) instead of the
-pipe: for a 4.5 MB position array that is ~2 ms instead of ~12 ms.
+The child's side is in ``sandbox_child.py``; how replies travel back (large
+arrays through shared memory) in ``sandbox_wire.py``.
 """
 
 from __future__ import annotations
@@ -21,32 +21,24 @@ from __future__ import annotations
 import atexit
 import contextlib
 import dataclasses
-import importlib
-import io
 import logging
-import math
-import mmap
 import os
-import pickle
-import resource
 import signal
 import socket
 import threading
-import traceback
-from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing import get_context
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from types import TracebackType
-from typing import Any, Final
+from typing import Final
 
 from .errors import C3DError, ReaderCrashed, ReaderOutOfMemory, ReaderTimeout, UnreadableC3D
 from .recording import Recording
+from .sandbox_child import READY, Target, child_main
+from .sandbox_wire import receive_reply
 
 logger = logging.getLogger(__name__)
-
-Target = Callable[[str], Recording]
 
 DEFAULT_TARGET: Final = "services.c3d.load:load_recording"
 FALLBACK_TARGET: Final = "services.c3d.load:load_recording_with_fallback_reader"
@@ -58,206 +50,6 @@ _PRELOAD: Final = ["__main__", "ctypes", "numpy", "ezc3d"]
 _START_TIMEOUT_S: Final = 60.0  # a cold fork server imports numpy and ezc3d first
 _EXIT_GRACE_S: Final = 2.0  # how long a retiring child may take to exit before SIGKILL
 _MESSAGE_LIMIT: Final = 300  # characters of a reader's error message shown to people
-_SHARED_MIN_BYTES: Final = 256 * 1024  # smaller buffers are cheaper inside the pickle
-_MAX_SHARED_BUFFERS: Final = 64  # a Recording has one large array
-_READY: Final = b"ready"
-
-
-# --- the wire: pickles with their big buffers in shared memory ---------------
-
-_NUMPY_GLOBALS: Final = frozenset(
-    {
-        (module, name)
-        for module in ("numpy.core.multiarray", "numpy._core.multiarray")
-        for name in ("_reconstruct", "scalar")
-    }
-    | {(module, "_frombuffer") for module in ("numpy.core.numeric", "numpy._core.numeric")}
-    | {("numpy", "ndarray"), ("numpy", "dtype")}
-)
-_RECORDING_TYPES: Final = frozenset({"Recording", "Event", "SetAsidePoint", "FileInfo"})
-
-
-class _ReplyUnpickler(pickle.Unpickler):
-    """Unpickles only what a reader may legitimately send back.
-
-    The child runs native code on hostile bytes. Should a file ever take it
-    over, a free-form pickle would hand that control to the parent as well.
-    """
-
-    def find_class(self, module: str, name: str) -> Any:
-        if (module, name) in _NUMPY_GLOBALS or (
-            module == "services.c3d.recording" and name in _RECORDING_TYPES
-        ):
-            return super().find_class(module, name)
-        if module.startswith("services."):
-            cls = super().find_class(module, name)
-            if isinstance(cls, type) and issubclass(cls, C3DError):
-                return cls
-        raise pickle.UnpicklingError(f"forbidden object {module}.{name}")
-
-
-def _memfd_with(data: memoryview) -> int:
-    fd = os.memfd_create("c3d-reader-array", os.MFD_CLOEXEC)
-    try:
-        while data:
-            data = data[os.write(fd, data) :]
-    except BaseException:
-        os.close(fd)
-        raise
-    return fd
-
-
-def _dumps(reply: tuple[str, object]) -> tuple[bytes, list[int]]:
-    """The pickled reply, and one memfd per large buffer it refers to."""
-    large: list[pickle.PickleBuffer] = []
-
-    def keep_in_band(buffer: pickle.PickleBuffer) -> bool:
-        if hasattr(os, "memfd_create") and buffer.raw().nbytes >= _SHARED_MIN_BYTES:
-            large.append(buffer)
-            return False
-        return True
-
-    head = pickle.dumps(reply, protocol=5, buffer_callback=keep_in_band)
-    fds: list[int] = []
-    try:
-        for buffer in large:
-            fds.append(_memfd_with(buffer.raw()))
-    except BaseException:
-        for fd in fds:
-            os.close(fd)
-        raise
-    return head, fds
-
-
-def _send_reply(conn: Connection, sock: socket.socket, reply: tuple[str, object]) -> None:
-    try:
-        head, fds = _dumps(reply)
-    except MemoryError:
-        head, fds = pickle.dumps(("oom", None)), []
-    except Exception as exc:
-        failure = (type(exc).__name__, f"its result could not be sent back: {exc}", "")
-        head, fds = pickle.dumps(("fail", failure)), []
-    try:
-        conn.send_bytes(len(fds).to_bytes(4, "little") + head)
-        if fds:
-            socket.send_fds(sock, [b"F"], fds)
-    finally:
-        for fd in fds:
-            os.close(fd)
-
-
-def _receive_reply(conn: Connection, sock: socket.socket) -> tuple[str, object]:
-    """Raises EOFError or OSError if the child died while replying."""
-    payload = conn.recv_bytes()
-    expected = int.from_bytes(payload[:4], "little")
-    if expected > _MAX_SHARED_BUFFERS:
-        raise pickle.UnpicklingError(f"{expected} shared buffers")
-    buffers: list[mmap.mmap] = []
-    if expected:
-        marker, fds, _, _ = socket.recv_fds(sock, 1, expected)
-        try:
-            if marker != b"F" or len(fds) != expected:
-                raise EOFError("the reply's shared memory did not arrive")
-            # Private, writable mappings: the arrays behave like ordinary ones
-            # and live exactly as long as something refers to them.
-            buffers = [mmap.mmap(fd, 0, flags=mmap.MAP_PRIVATE) for fd in fds]
-        finally:
-            for fd in fds:
-                os.close(fd)
-    reply = _ReplyUnpickler(io.BytesIO(payload[4:]), buffers=buffers).load()
-    if not (isinstance(reply, tuple) and len(reply) == 2 and isinstance(reply[0], str)):
-        raise pickle.UnpicklingError("not a reply")
-    return reply
-
-
-# --- child side -------------------------------------------------------------
-
-
-def _die_with_parent() -> None:
-    # The child's parent is the fork server, which exits with our process;
-    # without this a child stuck in a hang would outlive both.
-    with contextlib.suppress(OSError, AttributeError):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-
-
-def _limit_memory(memory_bytes: int) -> None:
-    _, hard = resource.getrlimit(resource.RLIMIT_AS)
-    if hard != resource.RLIM_INFINITY:
-        memory_bytes = min(memory_bytes, hard)
-    resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, hard))
-    # A crash must not spend seconds writing a core file of a big address space.
-    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-
-
-def _limit_cpu(cpu_s: float) -> None:
-    # RLIMIT_CPU counts the whole life of the process in whole seconds, so
-    # each task gets its budget on top of what earlier tasks used. Past the
-    # soft limit the kernel sends SIGXCPU, whose default action ends the child.
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    soft = math.ceil(usage.ru_utime + usage.ru_stime + cpu_s)
-    _, hard = resource.getrlimit(resource.RLIMIT_CPU)
-    if hard != resource.RLIM_INFINITY:
-        soft = min(soft, hard)
-    resource.setrlimit(resource.RLIMIT_CPU, (soft, hard))
-
-
-def _resolve(spec: str) -> Target:
-    module, _, name = spec.partition(":")
-    obj: Any = importlib.import_module(module)
-    for part in name.split("."):
-        obj = getattr(obj, part)
-    if not callable(obj):
-        raise TypeError(f"{spec} is not callable")
-    return obj  # type: ignore[no-any-return]
-
-
-def _run_one(target: Target, path: str) -> tuple[str, object]:
-    try:
-        return ("ok", target(path))
-    except C3DError as exc:
-        return ("c3d", exc)
-    except MemoryError:
-        return ("oom", None)
-    except Exception as exc:
-        if "bad_alloc" in str(exc):  # SWIG turns ezc3d's std::bad_alloc into RuntimeError
-            return ("oom", None)
-        return ("fail", (type(exc).__name__, str(exc), traceback.format_exc()))
-
-
-def _child_main(conn: Connection, spec: str, memory_bytes: int, cpu_s: float) -> None:
-    # Ctrl-C in a terminal reaches the whole process group; the parent decides
-    # when this child stops.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
-    _limit_memory(memory_bytes)
-    try:
-        target = _resolve(spec)
-    except Exception as exc:
-        conn.send_bytes(f"{type(exc).__name__}: {exc}".encode())
-        return
-    sock = socket.fromfd(conn.fileno(), socket.AF_UNIX, socket.SOCK_STREAM)
-    conn.send_bytes(_READY)
-    while True:
-        try:
-            request = conn.recv_bytes()
-        except EOFError:
-            return
-        if not request:  # the parent retires this child
-            return
-        _limit_cpu(cpu_s)
-        reply = _run_one(target, os.fsdecode(request))
-        _send_reply(conn, sock, reply)
-        if reply[0] == "oom":
-            return  # a heap that ran out once is not worth reusing
-        # Free the recording now, not when the next one replaces it, so the
-        # next parse reuses its memory instead of faulting in fresh pages.
-        del reply
-
-
-# --- parent side ------------------------------------------------------------
 
 
 @dataclass(slots=True)
@@ -432,7 +224,7 @@ class ReaderSandbox:
             )
             raise ReaderTimeout(f"the C3D reader did not finish within {self.timeout_s:g} s")
         try:
-            return _receive_reply(child.conn, child.sock)
+            return receive_reply(child.conn, child.sock)
         except (EOFError, OSError):
             raise self._crashed(child, path) from None
         except Exception as exc:
@@ -445,7 +237,7 @@ class ReaderSandbox:
         ctx.set_forkserver_preload([*_PRELOAD, self.target.partition(":")[0]])
         parent_conn, child_conn = ctx.Pipe(duplex=True)
         process = ctx.Process(
-            target=_child_main,
+            target=child_main,
             args=(child_conn, self.target, self.memory_bytes, self.cpu_s),
             name="c3d-reader",
             daemon=True,
@@ -460,7 +252,7 @@ class ReaderSandbox:
             hello = parent_conn.recv_bytes() if parent_conn.poll(_START_TIMEOUT_S) else None
         except (EOFError, OSError):
             hello = b"the child exited during start-up"
-        if hello != _READY:
+        if hello != READY:
             self._kill()
             if hello is None:
                 raise ReaderTimeout(f"the C3D reader did not start within {_START_TIMEOUT_S:g} s")

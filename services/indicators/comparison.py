@@ -97,7 +97,9 @@ def _facts(recording: Recording) -> RecordingFacts:
 def _warnings(
     reference: Recording, candidate: Recording, coverage: float, absent: list[str]
 ) -> tuple[str, ...]:
-    found = []
+    # What was assumed while reading either file bears on the numbers too.
+    found = [f"reference: {w}" for w in reference.warnings]
+    found += [f"candidate: {w}" for w in candidate.warnings]
     ref_rate, cand_rate = float(reference.rate_hz), float(candidate.rate_hz)
     if not math.isclose(ref_rate, cand_rate, rel_tol=1e-6):
         found.append(
