@@ -24,6 +24,9 @@ TIMEOUT_S = 10.0
 # Its header and POINT:FRAMES declare 1149 frames of 54 float points; the
 # 28640-byte file holds 29 of them and part of a 30th (checked below).
 TRULY_TRUNCATED = {"ezc3d-testFiles/Optotrak.c3d"}
+# Header word 2 says 11 points per frame, POINT:USED 12: ezc3d strides by 12
+# and misreads every frame after the first; the fallback reader refuses it.
+MISREAD_BY_EZC3D = {"c3dio/tests/c3d_org_samples/sample_27/kyowadengyo.c3d"}
 
 
 def _c3d_files(corpus: Path) -> list[Path]:
@@ -62,7 +65,9 @@ def test_files_ezc3d_reads_strictly_still_load(corpus: Path, sweep: dict) -> Non
         rows = {r["path"]: r for r in csv.DictReader(f, delimiter="\t")}
     strict = {p for p, r in rows.items() if r["loads_ezc3d"] == "strict"}
     failed = {
-        p: sweep[p].message for p in strict - TRULY_TRUNCATED if not isinstance(sweep[p], Recording)
+        p: sweep[p].message
+        for p in strict - TRULY_TRUNCATED - MISREAD_BY_EZC3D
+        if not isinstance(sweep[p], Recording)
     }
     assert failed == {}
 
@@ -99,3 +104,12 @@ def test_the_file_ezc3d_is_too_slow_for_is_read_by_the_fallback(sweep: dict) -> 
     assert isinstance(outcome, Recording)
     assert outcome.info.reader == "c3d"
     assert outcome.frames == 5065 and outcome.markers == 2
+
+
+def test_a_file_whose_header_and_parameters_disagree_on_the_layout_is_refused(
+    sweep: dict,
+) -> None:
+    (name,) = MISREAD_BY_EZC3D
+    outcome = sweep[name]
+    assert isinstance(outcome, C3DError) and outcome.code == "unreadable"
+    assert "12 points" in outcome.message and "the header 11" in outcome.message

@@ -143,3 +143,30 @@ def test_metadata_is_kept(corpus: Path) -> None:
     assert rec.info.analog_channels == 38
     assert rec.info.analog_rate_hz == 1000.0
     assert rec.rate_hz == 100.0
+
+
+def _median_step_mm(positions: np.ndarray) -> float:
+    """Median distance a marker moves between consecutive frames."""
+    return float(np.nanmedian(np.linalg.norm(np.diff(positions, axis=0), axis=2)))
+
+
+@pytest.mark.parametrize(
+    "relpath",
+    [
+        "btkdata/Input/C3DSamples/c3d.org/sample28/dynamic.C3D",
+        "btkdata/Input/C3DSamples/others/561xxa01_anonym.C3D",
+    ],
+)
+def test_files_ezc3d_would_read_with_the_wrong_frame_size_go_to_the_fallback(
+    corpus: Path, relpath: str
+) -> None:
+    # ANALOG:USED is 0 but the header declares analog samples in every frame:
+    # ezc3d strides by the parameters and reads frames from the wrong offsets.
+    path = corpus / relpath
+    misread = np.transpose(ezc3d.c3d(str(path))["data"]["points"][:3], (2, 1, 0))
+    assert _median_step_mm(misread) > 100.0
+    rec = read_c3d(path)
+    assert rec.info.reader == "c3d"
+    assert any("only the header's layout fits the data" in w for w in rec.warnings)
+    # Walking at 100 Hz (about 1.4 m/s): centimetres between frames, not metres.
+    assert _median_step_mm(rec.positions_mm) < 30.0

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from services.c3d import ezc3d_backend, pyc3d_backend
 from services.c3d.build import build_recording
 from services.c3d.errors import C3DError, ReaderOutOfMemory, UnreadableC3D, UnsupportedC3D
-from services.c3d.header import Header, check_complete, read_header
+from services.c3d.header import BLOCK_BYTES, Header, check_complete, read_header
 from services.c3d.raw import RawC3D
 from services.c3d.recording import Recording
 
@@ -36,9 +36,40 @@ def _analog_per_frame(raw: RawC3D) -> int | None:
     return int(channels) * round(analog_rate / point_rate)
 
 
+def _ezc3d_misreads(raw: RawC3D, header: Header, file_size: int) -> str | None:
+    """Why ezc3d stepped through the data with the wrong frame size, or None.
+
+    ezc3d strides by POINT:USED points and ANALOG:USED x (analog rate / point
+    rate) samples per frame; the header's words 2 and 3 may say otherwise (BTS
+    files with ANALOG:USED 0 but 6 analog samples per frame). When only the
+    header's layout fills the data section, every frame after the first was
+    read from the wrong offset: trajectories jump by metres between frames.
+    """
+    points = _declared(raw, "POINT", "USED")
+    analog = _analog_per_frame(raw) or 0
+    if points is None or header.frames == 0:
+        return None
+    theirs = (4 * points + analog) * header.sample_bytes
+    ours = (4 * header.points + header.analog_per_frame) * header.sample_bytes
+    available = file_size - (header.data_start - 1) * BLOCK_BYTES
+
+    def fills(stride: int) -> bool:
+        return stride > 0 and 0 <= available - header.frames * stride < BLOCK_BYTES
+
+    if theirs == ours or not fills(ours) or fills(theirs):
+        return None
+    return (
+        f"its parameters give {points} points and {analog} analog samples per frame, "
+        f"the header {header.points} and {header.analog_per_frame}, and only the header's "
+        "layout fits the data"
+    )
+
+
 def _read_raw(path: str | os.PathLike[str], header: Header) -> tuple[RawC3D, list[str]]:
     try:
-        return ezc3d_backend.read_raw(path, processor=header.processor, storage=header.storage)
+        raw, warnings = ezc3d_backend.read_raw(
+            path, processor=header.processor, storage=header.storage
+        )
     except (C3DError, MemoryError):
         raise
     except Exception as primary:
@@ -46,32 +77,39 @@ def _read_raw(path: str | os.PathLike[str], header: Header) -> tuple[RawC3D, lis
         # a duplicated parameter), and on some non-standard ones it allocates
         # until the sandbox's memory limit stops it (std::bad_alloc through
         # SWIG; a 0.6 MB BKIN export). The pure-Python reader handles those.
-        out_of_memory = "bad_alloc" in str(primary)
         reason = str(primary).split("\n")[0].strip() or type(primary).__name__
-        log.info(
-            "ezc3d refused the file; trying the fallback reader",
-            extra={"event": "c3d.fallback", "path": os.fspath(path), "ezc3d_error": reason},
+        return _read_fallback(path, header, reason, out_of_memory="bad_alloc" in str(primary))
+    misread = _ezc3d_misreads(raw, header, os.path.getsize(path))
+    if misread is None:
+        return raw, warnings
+    # The pure-Python reader follows the header's layout.
+    return _read_fallback(path, header, misread, out_of_memory=False)
+
+
+def _read_fallback(
+    path: str | os.PathLike[str], header: Header, reason: str, *, out_of_memory: bool
+) -> tuple[RawC3D, list[str]]:
+    log.info(
+        "ezc3d cannot read the file; trying the fallback reader",
+        extra={"event": "c3d.fallback", "path": os.fspath(path), "ezc3d_error": reason},
+    )
+    try:
+        raw, notes = pyc3d_backend.read_raw(
+            path, processor=header.processor, storage=header.storage
         )
-        try:
-            raw, notes = pyc3d_backend.read_raw(
-                path, processor=header.processor, storage=header.storage
-            )
-        except Exception as fallback:
-            detail = f"{type(fallback).__name__}: {fallback}"
-            if out_of_memory:
-                raise ReaderOutOfMemory(
-                    "the C3D reader ran out of memory on this file, whose declared sizes "
-                    f"are probably corrupt (fallback reader: {detail})"
-                ) from fallback
-            if header.processor == "mips":
-                raise UnsupportedC3D(
-                    f"unsupported processor type: SGI/MIPS files could not be read ({detail})"
-                ) from fallback
-            raise UnreadableC3D(f"the C3D reader rejected this file: {reason}") from primary
-        return raw, [
-            f"read with the fallback reader ({pyc3d_backend.READER}); ezc3d: {reason}",
-            *notes,
-        ]
+    except Exception as fallback:
+        detail = f"{type(fallback).__name__}: {fallback}"
+        if out_of_memory:
+            raise ReaderOutOfMemory(
+                "the C3D reader ran out of memory on this file, whose declared sizes "
+                f"are probably corrupt (fallback reader: {detail})"
+            ) from fallback
+        if header.processor == "mips":
+            raise UnsupportedC3D(
+                f"unsupported processor type: SGI/MIPS files could not be read ({detail})"
+            ) from fallback
+        raise UnreadableC3D(f"the C3D reader rejected this file: {reason}") from fallback
+    return raw, [f"read with the fallback reader ({pyc3d_backend.READER}); ezc3d: {reason}", *notes]
 
 
 RawReader = Callable[[str | os.PathLike[str], Header], tuple[RawC3D, list[str]]]
