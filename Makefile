@@ -31,7 +31,7 @@ bench: $(BIN)/.installed
 demo: $(BIN)/.installed
 	mkdir -p data/demo
 	$(BIN)/c3dsim synth data/demo/reference.c3d --strokes 10 --seed 1
-	$(BIN)/c3dsim synth data/demo/candidate.c3d --strokes 10 --seed 2 --noise 2
+	$(BIN)/c3dsim synth data/demo/candidate.c3d --strokes 10 --seed 2 --noise 2 --variability 0.05
 	$(BIN)/c3dsim compare data/demo/reference.c3d data/demo/candidate.c3d
 
 ## Re-pin every dependency after changing pyproject.toml.

@@ -235,3 +235,15 @@ def test_the_installed_console_script_runs() -> None:
     )
     assert done.returncode == 0
     assert "compare" in done.stdout
+
+
+def test_summary_gives_the_reason_for_an_undefined_per_axis_r(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Without noise the synthetic rower moves in the sagittal (x, z) plane only.
+    flat = tmp_path / "flat.c3d"
+    assert main(["synth", str(flat), "--strokes", "2"]) == 0
+    capsys.readouterr()
+    assert main(["compare", str(flat), str(flat)]) == 0
+    y_row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  y "))
+    assert "r n/a (no marker moves along y in either recording" in y_row

@@ -76,15 +76,18 @@ def render(result: dict[str, Any], *, reference: Path, candidate: Path) -> list[
     per_axis = result.get("per_axis") or {}
     if per_axis:
         lines.append("per axis")
-        rows = [
-            [
-                axis,
-                f"r {_indicator(values, 'pearson', '.6f')}",
-                f"MSE {_indicator(values, 'mse', '.6g', ' mm^2')}",
-                f"RMSE {_indicator(values, 'rmse', '.6g', ' mm')}",
-            ]
-            for axis, values in per_axis.items()
-        ]
+        undefined = result.get("undefined") or {}
+        rows = []
+        for axis, values in per_axis.items():
+            entry = _axis_entry(values, axis, undefined)
+            rows.append(
+                [
+                    axis,
+                    f"r {_indicator(entry, 'pearson', '.6f')}",
+                    f"MSE {_indicator(entry, 'mse', '.6g', ' mm^2')}",
+                    f"RMSE {_indicator(entry, 'rmse', '.6g', ' mm')}",
+                ]
+            )
         lines += table(["", "", "", ""], rows)[1:]
 
     lines += _listing("warnings", result.get("warnings") or [])
@@ -119,6 +122,15 @@ def render(result: dict[str, Any], *, reference: Path, candidate: Path) -> list[
 
 
 _SHOWN = ("pearson", "mse", "rmse")
+
+
+def _axis_entry(values: dict[str, Any], axis: str, undefined: dict[str, str]) -> dict[str, Any]:
+    # Reasons for undefined pooled per-axis values sit in the result's
+    # top-level ``undefined`` map, keyed "per_axis.<axis>.<indicator>".
+    reasons = {
+        n: undefined[f"per_axis.{axis}.{n}"] for n in _SHOWN if f"per_axis.{axis}.{n}" in undefined
+    }
+    return dict(values, undefined=reasons)
 
 
 def _reasons(marker: dict[str, Any]) -> str:
