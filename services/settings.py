@@ -1,0 +1,62 @@
+"""The one place that reads the environment.
+
+``get_settings()`` reads it once; everything else receives a ``Settings`` (or
+the values it needs from one) as an argument.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(extra="ignore", populate_by_name=True, frozen=True)
+
+    # Unset: `make run` starts embedded PostgreSQL and Redis under data_dir.
+    database_url: str | None = Field(default=None, validation_alias="DATABASE_URL")
+    redis_url: str | None = Field(default=None, validation_alias="REDIS_URL")
+    data_dir: Path = Field(default=Path("data"), validation_alias="C3DSIM_DATA_DIR")
+    upload_limit_bytes: int = Field(
+        default=256 * 2**20, gt=0, validation_alias="C3DSIM_UPLOAD_LIMIT_BYTES"
+    )
+    worker_concurrency: int = Field(default=2, gt=0, validation_alias="C3DSIM_WORKER_CONCURRENCY")
+    port: int = Field(default=8000, gt=0, lt=65536, validation_alias="PORT")
+    parse_timeout_s: float = Field(default=30.0, gt=0, validation_alias="C3DSIM_PARSE_TIMEOUT_S")
+    task_time_limit_s: int = Field(default=300, gt=0, validation_alias="C3DSIM_TASK_TIME_LIMIT_S")
+    visibility_timeout_s: int = Field(
+        default=3600, gt=0, validation_alias="C3DSIM_VISIBILITY_TIMEOUT_S"
+    )
+    log_level: str = Field(default="INFO", validation_alias="C3DSIM_LOG_LEVEL")
+
+    @model_validator(mode="after")
+    def _redelivery_after_the_longest_task(self) -> Settings:
+        # Redis redelivers an unacknowledged task after the visibility timeout;
+        # shorter than a task's hard limit, a slow task would run twice.
+        if self.visibility_timeout_s <= self.task_time_limit_s:
+            raise ValueError(
+                f"C3DSIM_VISIBILITY_TIMEOUT_S ({self.visibility_timeout_s}) must exceed "
+                f"C3DSIM_TASK_TIME_LIMIT_S ({self.task_time_limit_s})"
+            )
+        return self
+
+    def sqlalchemy_url(self) -> str:
+        """DATABASE_URL with the psycopg 3 driver named, as SQLAlchemy wants it."""
+        if self.database_url is None:
+            raise RuntimeError("DATABASE_URL is not set")
+        return to_sqlalchemy_url(self.database_url)
+
+
+def to_sqlalchemy_url(url: str) -> str:
+    for prefix in ("postgresql+psycopg://", "postgresql://", "postgres://"):
+        if url.startswith(prefix):
+            return "postgresql+psycopg://" + url[len(prefix) :]
+    raise ValueError(f"not a PostgreSQL URL: {url.split('@')[-1]!r}")
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    return Settings()
