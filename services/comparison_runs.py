@@ -1,0 +1,215 @@
+"""Running a comparison: the body of the worker's task.
+
+Safe to run twice, and to rerun after a crash at any point. It claims the row
+(queued or running -> running) in one committed statement, computes outside
+any transaction, then writes the result in one transaction, keyed by
+``(comparison_id, algorithm_version)`` and replacing that result's marker
+rows. A comparison that already succeeded (or failed) is returned untouched.
+
+Speed matters here (a worker runs dozens per second), so the statements are
+Core, not ORM units of work: one round trip to claim, three or four to write.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Final, cast
+
+import numpy as np
+from sqlalchemy import Boolean, Table, bindparam, delete, literal_column, select, text, update
+from sqlalchemy.dialects.postgresql import UUID
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.orm import Session
+
+from services.c3d.arrays import recording_from_npz
+from services.db.models import (
+    ComparisonMarkerRow,
+    ComparisonResultRow,
+    ComparisonRow,
+    RecordingRow,
+    utcnow,
+)
+from services.errors import ComparisonNotFound
+from services.indicators import ComparisonResult, NothingToCompare, compare
+from services.storage.blobs import BlobStore
+
+logger = logging.getLogger(__name__)
+
+ALGORITHM_VERSION: Final = "paper-1"
+INTERNAL_ERROR: Final = "internal_error"
+_CLAIMABLE: Final = ("queued", "running")  # running: a worker died mid-way; run it again
+
+_COMPARISONS = cast(Table, ComparisonRow.__table__)
+_RESULTS = cast(Table, ComparisonResultRow.__table__)
+_MARKERS = cast(Table, ComparisonMarkerRow.__table__)
+_RECORDINGS = cast(Table, RecordingRow.__table__)
+
+# The marker rows are the result's own per_marker entries, expanded in the
+# server from the JSONB just written: one statement whatever the marker count,
+# and nothing sent twice. Floats survive exactly: JSON holds their shortest
+# repr, which float8 reads back to the same double.
+_INSERT_MARKERS: Final = text(
+    """
+    INSERT INTO comparison_markers
+        (result_id, position, label, pearson, mse, rmse, frames, per_axis)
+    SELECT r.id, m.position - 1, m.marker->>'label',
+           (m.marker->>'pearson')::float8, (m.marker->>'mse')::float8,
+           (m.marker->>'rmse')::float8, (m.marker->>'frames')::integer, m.marker->'per_axis'
+    FROM comparison_results AS r
+    CROSS JOIN LATERAL jsonb_array_elements(r.result->'per_marker')
+        WITH ORDINALITY AS m(marker, position)
+    WHERE r.id = :result_id
+    """
+).bindparams(bindparam("result_id", type_=UUID(as_uuid=True)))
+
+
+@dataclass(frozen=True, slots=True)
+class _Claim:
+    reference_arrays_key: str
+    candidate_arrays_key: str
+
+
+def run_comparison(
+    *, session_factory: Callable[[], Session], blobs: BlobStore, comparison_id: uuid.UUID
+) -> str:
+    """Run the comparison and return its final status (``succeeded`` or ``failed``).
+
+    ``NothingToCompare`` ends as ``failed`` with its code and message. Any
+    other exception ends as ``failed`` with code ``internal_error``, is logged
+    with its traceback and raised again. Raises ``ComparisonNotFound`` for an
+    unknown id.
+    """
+    with session_factory() as session, session.begin():
+        claim = _claim(session, comparison_id)
+        if claim is None:
+            status: str | None = session.scalar(
+                select(_COMPARISONS.c.status).where(_COMPARISONS.c.id == comparison_id)
+            )
+            if status is None:
+                raise ComparisonNotFound(comparison_id)
+            return status
+    try:
+        started = time.perf_counter()
+        # Parsed at upload; a comparison never runs the C3D reader.
+        reference = recording_from_npz(blobs.read_bytes(claim.reference_arrays_key))
+        candidate = recording_from_npz(blobs.read_bytes(claim.candidate_arrays_key))
+        result = compare(reference, candidate)
+        duration_ms = (time.perf_counter() - started) * 1000.0
+        with session_factory() as session, session.begin():
+            _write_result(session, comparison_id, result, duration_ms)
+    except NothingToCompare as exc:
+        _record_failure(session_factory, comparison_id, exc.code, exc.message)
+        return "failed"
+    except Exception:
+        logger.exception(
+            "comparison failed with an internal error",
+            extra={"comparison_id": str(comparison_id)},
+        )
+        try:
+            _record_failure(
+                session_factory,
+                comparison_id,
+                INTERNAL_ERROR,
+                "An internal error stopped this comparison; it has been logged.",
+            )
+        except Exception:
+            logger.exception(
+                "could not record the failure", extra={"comparison_id": str(comparison_id)}
+            )
+        raise
+    return "succeeded"
+
+
+def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
+    """Mark the comparison running and return where its arrays are; None if not claimable."""
+    comparisons = _COMPARISONS
+    reference = _RECORDINGS.alias("reference")
+    candidate = _RECORDINGS.alias("candidate")
+    statement = (
+        update(comparisons)
+        .where(
+            comparisons.c.id == comparison_id,
+            comparisons.c.status.in_(_CLAIMABLE),
+            reference.c.id == comparisons.c.reference_id,
+            candidate.c.id == comparisons.c.candidate_id,
+        )
+        .values(status="running", started_at=utcnow(), attempts=comparisons.c.attempts + 1)
+        .returning(reference.c.arrays_key, candidate.c.arrays_key)
+    )
+    row = session.execute(statement).one_or_none()
+    return None if row is None else _Claim(row[0], row[1])
+
+
+def _write_result(
+    session: Session, comparison_id: uuid.UUID, result: ComparisonResult, duration_ms: float
+) -> None:
+    payload = result.to_dict()
+    payload["algorithm_version"] = ALGORITHM_VERSION
+    pooled = {
+        "pearson": result.pearson,
+        "mse": result.mse_mm2,
+        "rmse": result.rmse_mm,
+        "coverage": result.coverage,
+        "frames_compared": result.frames_compared,
+        "markers_compared": result.markers_compared,
+    }
+    fields = {
+        **pooled,
+        "result": payload,
+        "ezc3d_version": _ezc3d_version(),
+        "numpy_version": np.__version__,
+        "duration_ms": duration_ms,
+        "computed_at": utcnow(),
+    }
+    insert = pg_insert(_RESULTS).values(
+        id=uuid.uuid4(), comparison_id=comparison_id, algorithm_version=ALGORITHM_VERSION, **fields
+    )
+    upsert = insert.on_conflict_do_update(
+        index_elements=[_RESULTS.c.comparison_id, _RESULTS.c.algorithm_version],
+        set_=fields,
+    ).returning(
+        _RESULTS.c.id,
+        # PostgreSQL leaves xmax at 0 on a freshly inserted row version and sets
+        # it when ON CONFLICT updated an existing one: only then can old marker
+        # rows exist, so only then is the DELETE's round trip spent.
+        literal_column("xmax = 0", Boolean).label("inserted"),
+    )
+    result_id, inserted = session.execute(upsert).one()
+    if not inserted:
+        session.execute(delete(_MARKERS).where(_MARKERS.c.result_id == result_id))
+    session.execute(_INSERT_MARKERS, {"result_id": result_id})
+    session.execute(
+        update(_COMPARISONS)
+        .where(_COMPARISONS.c.id == comparison_id)
+        .values(
+            status="succeeded",
+            finished_at=utcnow(),
+            algorithm_version=ALGORITHM_VERSION,
+            error_code=None,
+            error_message=None,
+            **pooled,
+        )
+    )
+
+
+def _record_failure(
+    session_factory: Callable[[], Session], comparison_id: uuid.UUID, code: str, message: str
+) -> None:
+    with session_factory() as session, session.begin():
+        session.execute(
+            update(_COMPARISONS)
+            # Never undo a success a concurrent delivery of the same task recorded.
+            .where(_COMPARISONS.c.id == comparison_id, _COMPARISONS.c.status != "succeeded")
+            .values(status="failed", finished_at=utcnow(), error_code=code, error_message=message)
+        )
+
+
+@functools.cache
+def _ezc3d_version() -> str:
+    return metadata.version("ezc3d")

@@ -1,0 +1,169 @@
+"""The tables: tenants, recordings, comparisons and their results.
+
+Primary keys are uuid4 generated in Python, so a row's id is known before the
+flush. ``created_at`` is set in Python too: rows inserted in one transaction
+then keep their order (``now()`` is the transaction's start time), which the
+newest-first listings rely on. The server defaults are for hand-written SQL.
+"""
+
+from __future__ import annotations
+
+import uuid
+from datetime import UTC, datetime
+from typing import Any, Final, Literal, get_args
+
+from sqlalchemy import (
+    BigInteger,
+    CheckConstraint,
+    ForeignKey,
+    Index,
+    Text,
+    UniqueConstraint,
+    func,
+    text,
+)
+from sqlalchemy.dialects.postgresql import ARRAY
+from sqlalchemy.orm import Mapped, mapped_column
+
+from services.db.base import Base
+
+DEFAULT_TENANT_ID: Final = uuid.UUID("00000000-0000-0000-0000-000000000001")
+
+ComparisonStatus = Literal["queued", "running", "succeeded", "failed"]
+COMPARISON_STATUSES: Final[tuple[str, ...]] = get_args(ComparisonStatus)
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+def _id() -> Mapped[uuid.UUID]:
+    return mapped_column(primary_key=True, default=uuid.uuid4)
+
+
+def _created_at() -> Mapped[datetime]:
+    return mapped_column(default=utcnow, server_default=func.now())
+
+
+class TenantRow(Base):
+    __tablename__ = "tenants"
+
+    id: Mapped[uuid.UUID] = _id()
+    name: Mapped[str] = mapped_column(unique=True)
+    created_at: Mapped[datetime] = _created_at()
+
+
+class RecordingRow(Base):
+    """One uploaded C3D file of one tenant, with what was read from it."""
+
+    __tablename__ = "recordings"
+    __table_args__ = (
+        UniqueConstraint("tenant_id", "sha256"),
+        Index(None, "tenant_id", "subject"),
+        Index(None, "tenant_id", "session"),
+        Index(None, "tags", postgresql_using="gin"),
+        Index(None, "tenant_id", "created_at", "id"),
+    )
+
+    id: Mapped[uuid.UUID] = _id()
+    tenant_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("tenants.id"))
+    sha256: Mapped[str]  # hex, of the original file
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    filename: Mapped[str | None]
+    subject: Mapped[str | None]
+    session: Mapped[str | None]
+    trial: Mapped[str | None]
+    tags: Mapped[list[str]] = mapped_column(
+        ARRAY(Text), default=list, server_default=text("'{}'::text[]")
+    )
+    # "metadata" is taken by the declarative base; the column keeps the name.
+    meta: Mapped[dict[str, Any]] = mapped_column(
+        "metadata", default=dict, server_default=text("'{}'::jsonb")
+    )
+    frames: Mapped[int]
+    rate_hz: Mapped[float]
+    units: Mapped[str]  # POINT:UNITS as declared
+    markers: Mapped[list[Any]]  # the labels, in column order
+    gap_summary: Mapped[dict[str, Any]]
+    summary: Mapped[dict[str, Any]]  # Recording.summary()
+    reader: Mapped[str]
+    reader_version: Mapped[str]
+    arrays_key: Mapped[str]  # blob key of the parsed arrays (.npz)
+    created_at: Mapped[datetime] = _created_at()
+
+
+class ComparisonRow(Base):
+    """A requested comparison; the pooled columns are its current result's."""
+
+    __tablename__ = "comparisons"
+    __table_args__ = (
+        CheckConstraint(
+            "status IN ({})".format(", ".join(f"'{s}'" for s in COMPARISON_STATUSES)),
+            name="status",
+        ),
+        Index(None, "tenant_id", "status"),
+        Index(None, "tenant_id", "created_at", "id"),
+    )
+
+    id: Mapped[uuid.UUID] = _id()
+    tenant_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("tenants.id"))
+    reference_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("recordings.id"), index=True)
+    candidate_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("recordings.id"), index=True)
+    options: Mapped[dict[str, Any]]
+    options_schema_version: Mapped[int]
+    status: Mapped[str] = mapped_column(default="queued", server_default="queued")
+    callback_url: Mapped[str | None]
+    attempts: Mapped[int] = mapped_column(default=0, server_default="0")
+    error_code: Mapped[str | None]
+    error_message: Mapped[str | None]
+    created_at: Mapped[datetime] = _created_at()
+    started_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]
+    algorithm_version: Mapped[str | None]
+    pearson: Mapped[float | None]
+    mse: Mapped[float | None]  # mm²
+    rmse: Mapped[float | None]  # mm
+    coverage: Mapped[float | None]
+    frames_compared: Mapped[int | None]
+    markers_compared: Mapped[int | None]
+
+
+class ComparisonResultRow(Base):
+    """What one algorithm version found for one comparison; older versions stay readable."""
+
+    __tablename__ = "comparison_results"
+    __table_args__ = (UniqueConstraint("comparison_id", "algorithm_version"),)
+
+    id: Mapped[uuid.UUID] = _id()
+    comparison_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("comparisons.id", ondelete="CASCADE")
+    )
+    algorithm_version: Mapped[str]
+    result: Mapped[dict[str, Any]]  # ComparisonResult.to_dict() + "algorithm_version"
+    pearson: Mapped[float | None]
+    mse: Mapped[float | None]
+    rmse: Mapped[float | None]
+    coverage: Mapped[float]
+    frames_compared: Mapped[int]
+    markers_compared: Mapped[int]
+    ezc3d_version: Mapped[str]
+    numpy_version: Mapped[str]
+    duration_ms: Mapped[float]  # loading both arrays and comparing
+    computed_at: Mapped[datetime] = mapped_column(default=utcnow, server_default=func.now())
+
+
+class ComparisonMarkerRow(Base):
+    """One matched marker of a result, in the reference's order (``position``)."""
+
+    __tablename__ = "comparison_markers"
+
+    result_id: Mapped[uuid.UUID] = mapped_column(
+        ForeignKey("comparison_results.id", ondelete="CASCADE"), primary_key=True
+    )
+    position: Mapped[int] = mapped_column(primary_key=True)
+    label: Mapped[str]
+    pearson: Mapped[float | None]
+    mse: Mapped[float | None]
+    rmse: Mapped[float | None]
+    frames: Mapped[int]
+    per_axis: Mapped[dict[str, Any]]  # {"x": {"pearson": r, "mse": mse}, "y": ..., "z": ...}

@@ -1,0 +1,93 @@
+"""The migrations build the models' schema from nothing, and take it all down again."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import psycopg
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import Engine, inspect, make_url, text
+
+from services.db.base import Base
+from services.db.migrate import downgrade, upgrade
+from services.db.models import DEFAULT_TENANT_ID
+from services.db.session import make_engine
+from services.stack.servers import PostgresHandle
+from tests.conftest import REPO
+
+TABLES = {"tenants", "recordings", "comparisons", "comparison_results", "comparison_markers"}
+
+
+@pytest.fixture
+def empty_database(postgres: PostgresHandle) -> Iterator[str]:
+    """The URL of a new, empty database on the test server, dropped afterwards."""
+    name = "c3dsim_migrations"
+    with psycopg.connect(postgres.url, autocommit=True) as admin:
+        admin.execute(f"DROP DATABASE IF EXISTS {name}")
+        admin.execute(f"CREATE DATABASE {name}")
+    try:
+        yield make_url(postgres.url).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with psycopg.connect(postgres.url, autocommit=True) as admin:
+            admin.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+
+def _tables(engine: Engine) -> set[str]:
+    return set(inspect(engine).get_table_names()) - {"alembic_version"}
+
+
+def test_upgrade_builds_every_table_and_the_default_tenant(empty_database: str) -> None:
+    upgrade(empty_database)
+    engine = make_engine(empty_database)
+    try:
+        assert _tables(engine) == TABLES
+        with engine.connect() as connection:
+            tenants = connection.execute(text("SELECT id, name FROM tenants")).all()
+        assert tenants == [(DEFAULT_TENANT_ID, "default")]
+    finally:
+        engine.dispose()
+
+
+def test_the_migrated_schema_is_the_models_schema(empty_database: str) -> None:
+    upgrade(empty_database)
+    engine = make_engine(empty_database)
+    try:
+        with engine.connect() as connection:
+            context = MigrationContext.configure(
+                connection, opts={"compare_type": True, "compare_server_default": True}
+            )
+            assert compare_metadata(context, Base.metadata) == []
+    finally:
+        engine.dispose()
+
+
+def test_downgrade_to_base_leaves_no_table_and_upgrade_works_again(empty_database: str) -> None:
+    upgrade(empty_database)
+    downgrade(empty_database, "base")
+    engine = make_engine(empty_database)
+    try:
+        assert _tables(engine) == set()
+        upgrade(empty_database)
+        assert _tables(engine) == TABLES
+    finally:
+        engine.dispose()
+
+
+def test_the_alembic_command_line_takes_the_url_from_x(empty_database: str) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "alembic", "-x", f"url={empty_database}", "upgrade", "head"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    engine = make_engine(empty_database)
+    try:
+        assert _tables(engine) == TABLES
+    finally:
+        engine.dispose()
