@@ -1,4 +1,6 @@
 """The HTTP API (FastAPI). It turns requests into calls on ``services``.
 
-Not built yet: it arrives with issue 3 (upload, queue, poll).
+``api.app:create_app`` builds the application; ``api.main:app`` is what uvicorn
+serves. One module per feature (``recordings``, ``comparisons``, ``health``);
+``problems`` maps every error to an RFC 9457 response.
 """

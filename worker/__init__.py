@@ -1,4 +1,4 @@
 """The Celery worker. It turns queue messages into calls on ``services``.
 
-Not built yet: it arrives with issue 3.
+``worker.app:celery_app`` is the app; ``worker.comparisons`` holds the task.
 """

@@ -1,0 +1,100 @@
+"""The FastAPI application: ``create_app(settings)`` builds it, ``api.main`` serves it."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib import metadata
+
+import redis.asyncio
+from fastapi import FastAPI
+
+from api import comparisons, health, problems, recordings
+from api.completions import Completions
+from api.deps import AppServices
+from api.middleware import RequestContextMiddleware
+from api.sandboxes import SandboxPool
+from services.db.session import make_engine, make_session_factory
+from services.queue import make_celery
+from services.settings import Settings, get_settings
+from services.storage import LocalBlobStore
+
+log = logging.getLogger("c3dsim.api")
+
+# Parses that may run at once (each in its own reader child process).
+_SANDBOXES = 2
+# Health checks must answer quickly, also when a server is gone.
+_REDIS_TIMEOUT_S = 1.0
+_DB_CONNECT_TIMEOUT_S = 2
+
+
+def _version() -> str:
+    try:
+        return metadata.version("c3dsim")
+    except metadata.PackageNotFoundError:
+        return "0.0.0"
+
+
+def _open_services(settings: Settings) -> AppServices:
+    if settings.database_url is None or settings.redis_url is None:
+        raise RuntimeError("the API needs DATABASE_URL and REDIS_URL (`make run` sets both)")
+    engine = make_engine(
+        settings.database_url,
+        pool_size=10,
+        max_overflow=10,
+        pool_timeout=5,
+        connect_args={"connect_timeout": _DB_CONNECT_TIMEOUT_S},
+    )
+    return AppServices(
+        settings=settings,
+        engine=engine,
+        session_factory=make_session_factory(engine),
+        blobs=LocalBlobStore(settings.data_dir / "blobs"),
+        sandboxes=SandboxPool(size=_SANDBOXES, timeout_s=settings.parse_timeout_s),
+        celery=make_celery(
+            settings.redis_url,
+            visibility_timeout_s=settings.visibility_timeout_s,
+            task_time_limit_s=settings.task_time_limit_s,
+            name="c3dsim-api",
+        ),
+        redis=redis.asyncio.Redis.from_url(
+            settings.redis_url,
+            socket_connect_timeout=_REDIS_TIMEOUT_S,
+            socket_timeout=_REDIS_TIMEOUT_S,
+        ),
+        completions=Completions(settings.redis_url),
+    )
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        services = _open_services(settings)
+        app.state.services = services
+        services.completions.start()
+        log.info("api started", extra={"data_dir": str(settings.data_dir.resolve())})
+        try:
+            yield
+        finally:
+            await services.completions.stop()
+            services.sandboxes.close()
+            services.celery.close()
+            await services.redis.aclose()
+            services.engine.dispose()
+            log.info("api stopped")
+
+    app = FastAPI(
+        title="c3dsim",
+        version=_version(),
+        summary="How similar are two recorded 3D movements? C3D in, similarity indicators out.",
+        lifespan=lifespan,
+    )
+    app.include_router(recordings.router)
+    app.include_router(comparisons.router)
+    app.include_router(health.router)
+    problems.install(app)
+    app.add_middleware(RequestContextMiddleware)
+    return app

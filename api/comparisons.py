@@ -1,0 +1,363 @@
+"""``/v1/comparisons``: ask for a comparison (queued for a worker), poll it, list them."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+import uuid
+from datetime import datetime
+from typing import Annotated, Any, Final, Literal
+
+from fastapi import APIRouter, Header, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import AnyHttpUrl, BaseModel, ConfigDict, Field, ValidationError
+from starlette.requests import ClientDisconnect
+
+from api.completions import RECHECK_S
+from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
+from api.forms import MalformedForm
+from api.problems import MEDIA_TYPE, Problem, field_error
+from api.recordings import store_received
+from api.uploads import ReceivedForm, receive_form
+from services.comparisons import (
+    create_comparison,
+    get_comparison,
+    get_current_result,
+    list_comparisons,
+)
+from services.db.models import ComparisonRow
+from services.errors import ComparisonNotFound
+from services.options import validate_options
+from services.queue import publish_comparison
+from services.recordings import RecordingMeta
+
+log = logging.getLogger("c3dsim.api.comparisons")
+
+router = APIRouter(prefix="/v1/comparisons", tags=["comparisons"])
+
+FILE_FIELDS: Final = ("reference", "candidate")
+TEXT_FIELDS: Final = frozenset({"options", "callback_url"})
+_JSON_LIMIT_BYTES: Final = 64 * 1024
+_PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
+
+Status = Literal["queued", "running", "succeeded", "failed"]
+FINAL: Final = frozenset({"succeeded", "failed"})
+MAX_WAIT_S: Final = 30.0
+
+
+class ComparisonCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    reference_id: uuid.UUID
+    candidate_id: uuid.UUID
+    options: dict[str, Any] | None = Field(
+        default=None, description='e.g. {"schema_version": 1, "method": "frame_by_frame"}'
+    )
+    callback_url: AnyHttpUrl | None = Field(default=None, max_length=2048)
+
+
+class Indicators(BaseModel):
+    pearson: float | None
+    mse: float | None
+    rmse: float | None
+    coverage: float | None
+    frames_compared: int | None
+    markers_compared: int | None
+
+
+class ComparisonFailure(BaseModel):
+    code: str
+    message: str
+
+
+class ComparisonSummary(BaseModel):
+    id: uuid.UUID
+    status: Status
+    reference_id: uuid.UUID
+    candidate_id: uuid.UUID
+    options: dict[str, Any]
+    callback_url: str | None
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    algorithm_version: str | None
+    indicators: Indicators | None
+    error: ComparisonFailure | None
+
+    @classmethod
+    def fields_of(cls, row: ComparisonRow) -> dict[str, Any]:
+        succeeded = row.status == "succeeded"
+        failed = row.status == "failed"
+        return {
+            "id": row.id,
+            "status": row.status,
+            "reference_id": row.reference_id,
+            "candidate_id": row.candidate_id,
+            "options": row.options,
+            "callback_url": row.callback_url,
+            "created_at": row.created_at,
+            "started_at": row.started_at,
+            "finished_at": row.finished_at,
+            "algorithm_version": row.algorithm_version,
+            "indicators": Indicators(
+                pearson=row.pearson,
+                mse=row.mse,
+                rmse=row.rmse,
+                coverage=row.coverage,
+                frames_compared=row.frames_compared,
+                markers_compared=row.markers_compared,
+            )
+            if succeeded
+            else None,
+            "error": ComparisonFailure(
+                code=row.error_code or "internal_error", message=row.error_message or ""
+            )
+            if failed
+            else None,
+        }
+
+    @classmethod
+    def of(cls, row: ComparisonRow) -> ComparisonSummary:
+        return cls(**cls.fields_of(row))
+
+
+class ComparisonOut(ComparisonSummary):
+    result: dict[str, Any] | None = Field(
+        description="the comparison's result (as `c3dsim compare --json`) once succeeded"
+    )
+
+
+class ComparisonPage(BaseModel):
+    items: list[ComparisonSummary]
+    next_cursor: str | None
+
+
+_CREATE_BODY: Final = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {"schema": ComparisonCreate.model_json_schema()},
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": list(FILE_FIELDS),
+                    "properties": {
+                        "reference": {"type": "string", "format": "binary"},
+                        "candidate": {"type": "string", "format": "binary"},
+                        "options": {"type": "string", "description": "a JSON object"},
+                        "callback_url": {"type": "string"},
+                    },
+                }
+            },
+        },
+    }
+}
+
+
+def _create_and_publish(
+    services: AppServices,
+    tenant_id: uuid.UUID,
+    reference_id: uuid.UUID,
+    candidate_id: uuid.UUID,
+    options: dict[str, Any] | None,
+    callback_url: str | None,
+) -> ComparisonRow:
+    with services.session_factory() as session:
+        row = create_comparison(
+            session=session,
+            tenant_id=tenant_id,
+            reference_id=reference_id,
+            candidate_id=candidate_id,
+            options=options,
+            callback_url=callback_url,
+        )
+        session.commit()
+    # Only now: a worker must find the row the message names. If Redis is
+    # down the comparison still exists, queued; the row is what counts.
+    try:
+        publish_comparison(services.celery, row.id)
+    except Exception:
+        log.exception("could not queue a comparison", extra={"comparison_id": str(row.id)})
+    return row
+
+
+async def _json_request(request: Request) -> ComparisonCreate:
+    body = bytearray()
+    try:
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > _JSON_LIMIT_BYTES:
+                raise Problem(413, "body_too_large", f"the body exceeds {_JSON_LIMIT_BYTES} bytes")
+    except ClientDisconnect:
+        raise MalformedForm("the client disconnected before the body ended") from None
+    try:
+        return ComparisonCreate.model_validate_json(bytes(body))
+    except ValidationError as exc:
+        raise RequestValidationError(
+            [{**error, "loc": ("body", *error["loc"])} for error in exc.errors()]
+        ) from None
+
+
+async def _multipart_request(
+    request: Request, services: AppServices, tenant_id: uuid.UUID
+) -> tuple[uuid.UUID, uuid.UUID, dict[str, Any] | None, str | None]:
+    """Store both files as recordings (each as if uploaded alone); their ids and the rest."""
+    form: ReceivedForm = await receive_form(
+        request, settings=services.settings, file_fields=FILE_FIELDS, text_fields=TEXT_FIELDS
+    )
+    try:
+        # Everything that can be refused without reading a file is checked first.
+        options = form.json_object("options")
+        validate_options(options)
+        callback_url = form.text("callback_url")
+        if callback_url is not None:
+            try:
+                callback_url = str(AnyHttpUrl(callback_url))
+            except ValidationError:
+                raise field_error("callback_url", "not an http(s) URL") from None
+        ids = []
+        for name in FILE_FIELDS:
+            row, _ = await run_in_threadpool(
+                store_received, services, tenant_id, form.files[name], RecordingMeta()
+            )
+            ids.append(row.id)
+    finally:
+        form.discard()
+    return ids[0], ids[1], options, callback_url
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=ComparisonSummary,
+    summary="Ask for a comparison",
+    description="JSON naming two stored recordings, or multipart with the files `reference` "
+    "and `candidate` (stored as recordings first, as `POST /v1/recordings` would). The "
+    "comparison is queued for a worker; poll `Location` until it has succeeded or failed.",
+    responses={404: _PROBLEM, 413: _PROBLEM, 415: _PROBLEM, 422: _PROBLEM},
+    openapi_extra=_CREATE_BODY,
+)
+async def create(request: Request, services: ServicesDep, tenant_id: TenantDep) -> JSONResponse:
+    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if content_type == "multipart/form-data":
+        reference_id, candidate_id, options, callback_url = await _multipart_request(
+            request, services, tenant_id
+        )
+    elif content_type in {"application/json", ""} or content_type.endswith("+json"):
+        body = await _json_request(request)
+        reference_id, candidate_id = body.reference_id, body.candidate_id
+        options = body.options
+        callback_url = None if body.callback_url is None else str(body.callback_url)
+    else:
+        raise Problem(
+            415,
+            "unsupported_media_type",
+            "send application/json or multipart/form-data",
+        )
+    row = await run_in_threadpool(
+        _create_and_publish, services, tenant_id, reference_id, candidate_id, options, callback_url
+    )
+    return JSONResponse(
+        ComparisonSummary.of(row).model_dump(mode="json"),
+        status_code=202,
+        headers={"Location": f"/v1/comparisons/{row.id}"},
+    )
+
+
+def _read(services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID) -> ComparisonOut:
+    with services.session_factory() as session:
+        row = get_comparison(session=session, tenant_id=tenant_id, comparison_id=comparison_id)
+        if row is None:
+            raise ComparisonNotFound(comparison_id)
+        result = None
+        if row.status == "succeeded":
+            current = get_current_result(
+                session=session, tenant_id=tenant_id, comparison_id=comparison_id
+            )
+            result = None if current is None else current.result
+        return ComparisonOut(**ComparisonSummary.fields_of(row), result=result)
+
+
+def requested_wait_s(prefer: str | None) -> float:
+    """The ``wait`` preference of a ``Prefer`` header (RFC 7240), bounded; 0 if none."""
+    for preference in (prefer or "").split(","):
+        name, _, value = preference.partition("=")
+        if name.strip().lower() == "wait":
+            try:
+                return min(max(float(value.strip().strip('"')), 0.0), MAX_WAIT_S)
+            except ValueError:
+                return 0.0  # an unusable preference is ignored, as the RFC asks
+    return 0.0
+
+
+@router.get(
+    "/{comparison_id}",
+    response_model=ComparisonOut,
+    summary="A comparison: its status, and its result once it has one",
+    description="With `Prefer: wait=N` (RFC 7240, N up to 30 seconds) the answer waits "
+    "until the comparison has succeeded or failed, or N seconds have passed: one request "
+    "instead of a polling loop.",
+    responses={404: _PROBLEM},
+)
+async def get(
+    comparison_id: uuid.UUID,
+    services: ServicesDep,
+    tenant_id: TenantDep,
+    prefer: Annotated[str | None, Header(description="e.g. `wait=10`")] = None,
+) -> JSONResponse:
+    wait_s = requested_wait_s(prefer)
+    if wait_s <= 0:
+        comparison = await run_in_threadpool(_read, services, tenant_id, comparison_id)
+    else:
+        deadline = time.monotonic() + wait_s
+        # Listening before the first read: a finish announced in between is not missed.
+        async with services.completions.watch(str(comparison_id)) as finished:
+            comparison = await run_in_threadpool(_read, services, tenant_id, comparison_id)
+            while comparison.status not in FINAL:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(finished.wait(), min(remaining, RECHECK_S))
+                finished.clear()
+                comparison = await run_in_threadpool(_read, services, tenant_id, comparison_id)
+    headers = {"Preference-Applied": f"wait={wait_s:g}"} if wait_s > 0 else None
+    return JSONResponse(comparison.model_dump(mode="json"), headers=headers)
+
+
+@router.get(
+    "",
+    response_model=ComparisonPage,
+    summary="List comparisons",
+    description="Filters combine. `recording_id` and `subject` match either side. `sort` is "
+    "`created_at`, `pearson`, `mse`, `rmse` or `coverage`, with `-` for descending "
+    "(default `-created_at`); comparisons without a result sort last.",
+    responses={422: _PROBLEM},
+)
+def list_(
+    session: SessionDep,
+    tenant_id: TenantDep,
+    recording_id: uuid.UUID | None = None,
+    subject: str | None = None,
+    status: Status | None = None,
+    sort: str = "-created_at",
+    cursor: str | None = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> ComparisonPage:
+    page = list_comparisons(
+        session=session,
+        tenant_id=tenant_id,
+        recording_id=recording_id,
+        subject=subject,
+        status=status,
+        sort=sort,
+        cursor=cursor,
+        limit=limit,
+    )
+    return ComparisonPage(
+        items=[ComparisonSummary.of(row) for row in page.items], next_cursor=page.next_cursor
+    )

@@ -1,0 +1,62 @@
+"""Typed dependencies: what an endpoint may ask for, built once by the app's lifespan."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Annotated
+
+import redis.asyncio
+from celery import Celery
+from fastapi import Depends, Request
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from api.completions import Completions
+from api.sandboxes import SandboxPool
+from services.db.models import DEFAULT_TENANT_ID
+from services.settings import Settings
+from services.storage import BlobStore
+
+
+@dataclass(frozen=True, slots=True)
+class AppServices:
+    """Everything the lifespan opens and closes; one per API process."""
+
+    settings: Settings
+    engine: Engine
+    session_factory: sessionmaker[Session]
+    blobs: BlobStore
+    sandboxes: SandboxPool
+    celery: Celery
+    redis: redis.asyncio.Redis
+    completions: Completions
+
+
+def get_services(request: Request) -> AppServices:
+    services: AppServices = request.app.state.services
+    return services
+
+
+ServicesDep = Annotated[AppServices, Depends(get_services)]
+
+
+def get_settings(services: ServicesDep) -> Settings:
+    return services.settings
+
+
+def get_session(services: ServicesDep) -> Iterator[Session]:
+    """A session for the request; the endpoint commits what it writes (repositories never do)."""
+    with services.session_factory() as session:
+        yield session
+
+
+def get_tenant() -> uuid.UUID:
+    # Every request belongs to the default tenant until API keys arrive.
+    return DEFAULT_TENANT_ID
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+TenantDep = Annotated[uuid.UUID, Depends(get_tenant)]

@@ -1,0 +1,273 @@
+"""``/v1/recordings``: upload a C3D file, find recordings, download the original."""
+
+from __future__ import annotations
+
+import re
+import uuid
+from collections.abc import Iterator
+from datetime import datetime
+from typing import Annotated, Any, BinaryIO, Final
+
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse, StreamingResponse
+from pydantic import BaseModel
+
+from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
+from api.problems import MEDIA_TYPE
+from api.uploads import ReceivedFile, ReceivedForm, receive_form
+from services.c3d import C3DError
+from services.db.models import RecordingRow
+from services.errors import RecordingNotFound
+from services.recordings import RecordingMeta, get_recording, list_recordings, store_upload
+from services.storage import original_key
+
+router = APIRouter(prefix="/v1/recordings", tags=["recordings"])
+
+FILE_FIELD: Final = "file"
+META_FIELDS: Final = frozenset({"subject", "session", "trial", "tags", "metadata"})
+_CHUNK_BYTES: Final = 256 * 1024
+_PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
+
+
+class GapSummary(BaseModel):
+    missing_share: float | None
+    per_marker: list[dict[str, Any]]
+
+
+class RecordingOut(BaseModel):
+    id: uuid.UUID
+    sha256: str
+    size_bytes: int
+    filename: str | None
+    subject: str | None
+    session: str | None
+    trial: str | None
+    tags: list[str]
+    metadata: dict[str, Any]
+    frames: int
+    rate_hz: float
+    units: str
+    markers: list[str]
+    gap_summary: GapSummary
+    events: list[dict[str, Any]]
+    warnings: list[str]
+    reader: str
+    reader_version: str
+    created_at: datetime
+
+    @classmethod
+    def of(cls, row: RecordingRow) -> RecordingOut:
+        return cls(
+            id=row.id,
+            sha256=row.sha256,
+            size_bytes=row.size_bytes,
+            filename=row.filename,
+            subject=row.subject,
+            session=row.session,
+            trial=row.trial,
+            tags=list(row.tags),
+            metadata=dict(row.meta),
+            frames=row.frames,
+            rate_hz=row.rate_hz,
+            units=row.units,
+            markers=[str(label) for label in row.markers],
+            gap_summary=GapSummary.model_validate(row.gap_summary),
+            events=list(row.summary.get("events", [])),
+            warnings=[str(w) for w in row.summary.get("warnings", [])],
+            reader=row.reader,
+            reader_version=row.reader_version,
+            created_at=row.created_at,
+        )
+
+
+class RecordingPage(BaseModel):
+    items: list[RecordingOut]
+    next_cursor: str | None
+
+
+_UPLOAD_FORM: Final = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": [FILE_FIELD],
+                    "properties": {
+                        FILE_FIELD: {"type": "string", "format": "binary"},
+                        "subject": {"type": "string"},
+                        "session": {"type": "string"},
+                        "trial": {"type": "string"},
+                        "tags": {
+                            "type": "array",
+                            "items": {"type": "string"},
+                            "description": "repeat the field, or separate tags with commas",
+                        },
+                        "metadata": {"type": "string", "description": "a JSON object"},
+                    },
+                }
+            }
+        },
+    }
+}
+
+
+def recording_meta(form: ReceivedForm) -> RecordingMeta:
+    return RecordingMeta(
+        subject=form.text("subject"),
+        session=form.text("session"),
+        trial=form.text("trial"),
+        tags=tuple(form.tags()),
+        metadata=form.json_object("metadata") or {},
+    )
+
+
+def store_received(
+    services: AppServices, tenant_id: uuid.UUID, received: ReceivedFile, meta: RecordingMeta
+) -> tuple[RecordingRow, bool]:
+    """Parse and store one received file, committed. Blocking: call in a thread."""
+    with services.session_factory() as session:
+        try:
+            row, created = store_upload(
+                session=session,
+                blobs=services.blobs,
+                sandbox=services.sandboxes,
+                tenant_id=tenant_id,
+                upload=received.upload,
+                filename=received.filename,
+                meta=meta,
+            )
+        except C3DError as exc:
+            # A reader's message may name the file it read: our temp file,
+            # which is nothing the client should see.
+            temp = str(received.upload.path)
+            if temp in exc.message:
+                shown = exc.message.replace(temp, received.filename or "the upload")
+                raise type(exc)(shown) from None
+            raise
+        session.commit()
+        return row, created
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=RecordingOut,
+    summary="Upload a C3D file",
+    description="The body streams to storage within the size limit (413 past it). The file "
+    "is read in the sandbox first: one it cannot read answers 422 with the reason, and "
+    "nothing is stored. The same bytes uploaded again answer 200 with the existing "
+    "recording.",
+    responses={
+        200: {"model": RecordingOut, "description": "these bytes were uploaded before"},
+        413: _PROBLEM,
+        422: _PROBLEM,
+    },
+    openapi_extra=_UPLOAD_FORM,
+)
+async def upload_recording(
+    request: Request, services: ServicesDep, tenant_id: TenantDep
+) -> JSONResponse:
+    form = await receive_form(
+        request, settings=services.settings, file_fields=(FILE_FIELD,), text_fields=META_FIELDS
+    )
+    try:
+        meta = recording_meta(form)
+        row, created = await run_in_threadpool(
+            store_received, services, tenant_id, form.files[FILE_FIELD], meta
+        )
+    finally:
+        form.discard()
+    body = RecordingOut.of(row).model_dump(mode="json")
+    return JSONResponse(
+        body,
+        status_code=201 if created else 200,
+        headers={"Location": f"/v1/recordings/{row.id}"},
+    )
+
+
+@router.get("", response_model=RecordingPage, summary="List recordings, newest first")
+def list_(
+    session: SessionDep,
+    tenant_id: TenantDep,
+    subject: str | None = None,
+    session_name: Annotated[str | None, Query(alias="session")] = None,
+    tag: str | None = None,
+    sha256: Annotated[
+        str | None, Query(pattern="^[0-9a-fA-F]{64}$", description="hex SHA-256 of the file")
+    ] = None,
+    cursor: str | None = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> RecordingPage:
+    page = list_recordings(
+        session=session,
+        tenant_id=tenant_id,
+        subject=subject,
+        session_name=session_name,
+        tag=tag,
+        sha256=sha256.lower() if sha256 else None,
+        cursor=cursor,
+        limit=limit,
+    )
+    return RecordingPage(
+        items=[RecordingOut.of(row) for row in page.items], next_cursor=page.next_cursor
+    )
+
+
+def _found(session: SessionDep, tenant_id: uuid.UUID, recording_id: uuid.UUID) -> RecordingRow:
+    row = get_recording(session=session, tenant_id=tenant_id, recording_id=recording_id)
+    if row is None:
+        raise RecordingNotFound(recording_id)
+    return row
+
+
+@router.get(
+    "/{recording_id}",
+    response_model=RecordingOut,
+    summary="One recording",
+    responses={404: _PROBLEM},
+)
+def get(recording_id: uuid.UUID, session: SessionDep, tenant_id: TenantDep) -> RecordingOut:
+    return RecordingOut.of(_found(session, tenant_id, recording_id))
+
+
+def _chunks(blob: BinaryIO) -> Iterator[bytes]:
+    with blob:
+        while chunk := blob.read(_CHUNK_BYTES):
+            yield chunk
+
+
+@router.get(
+    "/{recording_id}/file",
+    summary="The original bytes as uploaded",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"application/octet-stream": {}}, "description": "the file"},
+        404: _PROBLEM,
+    },
+)
+def download(
+    recording_id: uuid.UUID, session: SessionDep, tenant_id: TenantDep, services: ServicesDep
+) -> StreamingResponse:
+    row = _found(session, tenant_id, recording_id)
+    blob = services.blobs.open(original_key(row.sha256))
+    filename = _safe_filename(row.filename) or f"{row.sha256}.c3d"
+    return StreamingResponse(
+        _chunks(blob),
+        media_type="application/octet-stream",
+        headers={
+            "Content-Length": str(row.size_bytes),
+            "Content-Disposition": f'attachment; filename="{filename}"',
+            "ETag": f'"{row.sha256}"',
+        },
+    )
+
+
+def _safe_filename(name: str | None) -> str | None:
+    """The uploaded name reduced to characters safe in a quoted header value."""
+    if not name:
+        return None
+    base = name.replace("\\", "/").rsplit("/", 1)[-1]
+    cleaned = re.sub(r"[^A-Za-z0-9._ -]", "_", base).strip()
+    return cleaned or None

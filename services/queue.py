@@ -1,0 +1,114 @@
+"""What the API and the worker agree on about the queue: names and Celery's config.
+
+The API holds a Celery *client* built here and sends tasks by name, so it never
+imports ``worker``; the worker builds its app with the same function.
+
+Why each setting (see Celery's task and Redis guides):
+
+* ``task_acks_late`` with ``worker_prefetch_multiplier=1``: a message is
+  acknowledged after the task ran, so a worker that dies mid-task leaves it to
+  be redelivered, and no worker hoards messages another could run. This needs
+  idempotent tasks: ``run_comparison`` checks the row's state first and
+  upserts its result.
+* The Redis visibility timeout must exceed every task's time limit, or Redis
+  hands a still-running task to a second worker. ``Settings`` validates it.
+* ``task_reject_on_worker_lost`` stays off: a child killed by the hard time
+  limit would otherwise be redelivered and killed again, forever. The soft
+  limit, a little earlier, raises inside the task so that the comparison is
+  marked failed; a row left ``running`` by a hard kill is the sweeper's to find.
+* No result backend: results live in PostgreSQL, the row is the source of truth.
+"""
+
+from __future__ import annotations
+
+import uuid
+from typing import Final
+
+import redis
+from celery import Celery
+
+RUN_COMPARISON_TASK: Final = "c3dsim.run_comparison"
+INTERACTIVE_QUEUE: Final = "interactive"
+# Redis pub/sub: the worker publishes a comparison's id here once its final
+# status is committed, to wake API requests waiting on it (a hint, not a queue).
+FINISHED_CHANNEL: Final = "c3dsim:comparisons:finished"
+
+# Publishing happens while a client waits for its 202: with Redis down, give up
+# after a fraction of a second instead of kombu's default of several seconds.
+_PUBLISH_RETRY_POLICY: Final = {
+    "max_retries": 2,
+    "interval_start": 0.0,
+    "interval_step": 0.1,
+    "interval_max": 0.2,
+}
+_SOFT_LIMIT_MARGIN_S: Final = 10
+
+
+def make_celery(
+    broker_url: str,
+    *,
+    visibility_timeout_s: int,
+    task_time_limit_s: int,
+    name: str = "c3dsim",
+) -> Celery:
+    """A Celery app configured the way both the API's client and the worker need."""
+    if visibility_timeout_s <= task_time_limit_s:
+        raise ValueError(
+            f"the visibility timeout ({visibility_timeout_s} s) must exceed the task "
+            f"time limit ({task_time_limit_s} s), or Redis redelivers running tasks"
+        )
+    app = Celery(name, broker=broker_url, set_as_current=False)
+    app.conf.update(
+        task_acks_late=True,
+        task_reject_on_worker_lost=False,
+        worker_prefetch_multiplier=1,
+        result_backend=None,
+        task_ignore_result=True,
+        task_store_errors_even_if_ignored=False,
+        task_time_limit=task_time_limit_s,
+        task_soft_time_limit=max(1, task_time_limit_s - _SOFT_LIMIT_MARGIN_S),
+        task_serializer="json",
+        accept_content=["json"],
+        task_default_queue=INTERACTIVE_QUEUE,
+        task_routes={RUN_COMPARISON_TASK: {"queue": INTERACTIVE_QUEUE}},
+        task_publish_retry_policy=_PUBLISH_RETRY_POLICY,
+        broker_transport_options={
+            "visibility_timeout": visibility_timeout_s,
+            "socket_connect_timeout": 2,
+        },
+        broker_connection_retry_on_startup=True,
+        broker_connection_timeout=2,
+        worker_send_task_events=False,
+        worker_hijack_root_logger=False,
+        enable_utc=True,
+    )
+    return app
+
+
+def publish_comparison(celery_app: Celery, comparison_id: uuid.UUID | str) -> None:
+    """Queue the comparison for a worker. Call only after the row is committed.
+
+    Raises whatever kombu raises when the broker cannot be reached.
+    """
+    celery_app.send_task(
+        RUN_COMPARISON_TASK,
+        args=[str(comparison_id)],
+        queue=INTERACTIVE_QUEUE,
+        retry=True,
+        retry_policy=_PUBLISH_RETRY_POLICY,
+    )
+
+
+def announce_finished(client: redis.Redis, comparison_id: uuid.UUID | str) -> None:
+    """Tell waiting API requests the comparison has a final status (committed already)."""
+    client.publish(FINISHED_CHANNEL, str(comparison_id))
+
+
+__all__ = [
+    "FINISHED_CHANNEL",
+    "INTERACTIVE_QUEUE",
+    "RUN_COMPARISON_TASK",
+    "announce_finished",
+    "make_celery",
+    "publish_comparison",
+]

@@ -1,0 +1,61 @@
+"""One real stack for the end-to-end tests: PostgreSQL, Redis, uvicorn and a Celery worker.
+
+Started once per session (a few seconds) in a temp directory and stopped at
+the end, children first. The upload limit is small (8 MiB) so that the 413
+test does not have to send hundreds of megabytes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.e2e.client import upload
+from tests.e2e.stack import Stack, running_stack
+
+UPLOAD_LIMIT_BYTES = 8 * 2**20
+SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
+
+
+@pytest.fixture(scope="session")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    with running_stack(
+        tmp_path_factory.mktemp("stack"), upload_limit_bytes=UPLOAD_LIMIT_BYTES
+    ) as running:
+        yield running
+
+
+@pytest.fixture(scope="session")
+def api(stack: Stack) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=stack.url, timeout=60.0) as client:
+        yield client
+
+
+@pytest.fixture(scope="session")
+def reference_file(corpus: Path) -> Path:
+    return corpus / SAMPLE / "Eb015pi.c3d"
+
+
+@pytest.fixture(scope="session")
+def candidate_file(corpus: Path) -> Path:
+    return corpus / SAMPLE / "Eb015vr.c3d"
+
+
+@pytest.fixture(scope="session")
+def recordings(
+    api: httpx.Client, reference_file: Path, candidate_file: Path
+) -> dict[str, dict[str, Any]]:
+    """The two sample files, uploaded once (with metadata on the reference)."""
+    reference = upload(
+        api,
+        reference_file,
+        data={"subject": "athlete-7", "session": "2026-12-01", "tags": "gait,barefoot"},
+    )
+    candidate = upload(api, candidate_file, data={"subject": "athlete-8", "tags": ["gait"]})
+    assert reference.status_code in (200, 201), reference.text
+    assert candidate.status_code in (200, 201), candidate.text
+    return {"reference": reference.json(), "candidate": candidate.json()}

@@ -1,0 +1,162 @@
+"""The whole service as real processes: PostgreSQL, Redis, uvicorn, a Celery worker.
+
+Used by the end-to-end tests and by ``benchmarks/bench_service.py``. The
+commands are the runner's own (``services.stack.run``), so what is tested is
+what ``make run`` starts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from services.db.migrate import upgrade
+from services.queue import make_celery
+from services.stack.run import api_command, stop_process, wait_ready, worker_command
+from services.stack.servers import free_port, start_postgres, start_redis
+
+REPO = Path(__file__).resolve().parents[2]
+_READY_TIMEOUT_S = 90.0
+
+
+@dataclass
+class Stack:
+    url: str
+    data_dir: Path
+    database_url: str
+    redis_url: str
+    api: subprocess.Popen[bytes]
+    worker: subprocess.Popen[bytes]
+    api_log: Path
+    worker_log: Path
+
+    @property
+    def blobs_dir(self) -> Path:
+        return self.data_dir / "blobs"
+
+    def blob_files(self) -> set[str]:
+        """Every file under the blob store, relative to it (temp files included)."""
+        if not self.blobs_dir.exists():
+            return set()
+        return {
+            str(p.relative_to(self.blobs_dir)) for p in self.blobs_dir.rglob("*") if p.is_file()
+        }
+
+    def upload_temp_files(self) -> list[Path]:
+        tmp = self.data_dir / "tmp"
+        return sorted(tmp.iterdir()) if tmp.exists() else []
+
+    def alive(self) -> bool:
+        return self.api.poll() is None and self.worker.poll() is None
+
+    def log_records(self, which: str = "api") -> list[dict[str, object]]:
+        path = self.api_log if which == "api" else self.worker_log
+        records = []
+        for line in path.read_text(errors="replace").splitlines():
+            try:
+                value = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(value, dict):
+                records.append(value)
+        return records
+
+    def wait_for_log(
+        self, which: str, predicate: Callable[[dict[str, object]], bool], timeout_s: float = 10.0
+    ) -> list[dict[str, object]]:
+        """The log records matching ``predicate``, once there is one (a line may lag its answer)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            found = [record for record in self.log_records(which) if predicate(record)]
+            if found or time.monotonic() > deadline:
+                return found
+            time.sleep(0.05)
+
+
+def _wait_for_worker(stack: Stack, timeout_s: float) -> None:
+    """Until the worker answers a control ping (it consumes the queue from then on)."""
+    app = make_celery(stack.redis_url, visibility_timeout_s=3600, task_time_limit_s=300)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if stack.worker.poll() is not None:
+                raise RuntimeError(f"the worker exited with {stack.worker.returncode}")
+            if app.control.ping(timeout=0.5):
+                return
+        raise RuntimeError(f"the worker was not ready within {timeout_s:g} s")
+    finally:
+        app.close()
+
+
+@contextmanager
+def running_stack(
+    base: Path,
+    *,
+    upload_limit_bytes: int = 256 * 2**20,
+    worker_concurrency: int = 2,
+    env: Mapping[str, str] | None = None,
+) -> Iterator[Stack]:
+    """Start everything under ``base``; stop it all (children first) when the block ends."""
+    data_dir = base / "data"
+    data_dir.mkdir(parents=True, exist_ok=True)
+    with ExitStack() as stack:
+        postgres = start_postgres(base)
+        stack.callback(postgres.stop)
+        redis = start_redis(base)
+        stack.callback(redis.stop)
+        upgrade(postgres.url)
+        port = free_port()
+        environment = {
+            **os.environ,
+            "DATABASE_URL": postgres.url,
+            "REDIS_URL": redis.url,
+            "C3DSIM_DATA_DIR": str(data_dir),
+            "C3DSIM_UPLOAD_LIMIT_BYTES": str(upload_limit_bytes),
+            "C3DSIM_WORKER_CONCURRENCY": str(worker_concurrency),
+            "PYTHONUNBUFFERED": "1",
+            **(env or {}),
+        }
+        processes = {}
+        logs = {}
+        for name, command in (
+            ("api", api_command(port)),
+            ("worker", worker_command(worker_concurrency)),
+        ):
+            logs[name] = base / f"{name}.log"
+            with open(logs[name], "wb") as log:
+                process = subprocess.Popen(
+                    command,
+                    cwd=REPO,
+                    env=environment,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+            stack.callback(stop_process, process)
+            processes[name] = process
+        running = Stack(
+            url=f"http://127.0.0.1:{port}",
+            data_dir=data_dir,
+            database_url=postgres.url,
+            redis_url=redis.url,
+            api=processes["api"],
+            worker=processes["worker"],
+            api_log=logs["api"],
+            worker_log=logs["worker"],
+        )
+        try:
+            wait_ready(running.url, list(processes.values()), timeout_s=_READY_TIMEOUT_S)
+            _wait_for_worker(running, _READY_TIMEOUT_S)
+        except RuntimeError as exc:
+            tails = "\n".join(
+                f"--- {name} log ---\n" + path.read_text(errors="replace")[-4000:]
+                for name, path in logs.items()
+            )
+            raise RuntimeError(f"{exc}\n{tails}") from None
+        yield running

@@ -1,0 +1,237 @@
+"""The comparison lifecycle over HTTP: queued, computed by the worker, read back and listed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+
+from services.c3d import read_c3d
+from services.c3d.write import write_c3d
+from services.indicators import compare
+from tests.e2e.client import assert_problem, compare_ids, wait_for
+from tests.e2e.stack import REPO
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _core_result(body: dict[str, Any]) -> dict[str, Any]:
+    """The API's result without what the service adds to the core's JSON."""
+    result = dict(body["result"])
+    assert result.pop("algorithm_version") == body["algorithm_version"] == "paper-1"
+    return result
+
+
+def test_comparison_goes_from_queued_to_succeeded_with_the_core_indicators(
+    api: httpx.Client,
+    recordings: dict[str, dict[str, Any]],
+    reference_file: Path,
+    candidate_file: Path,
+) -> None:
+    ids = {
+        "reference_id": recordings["reference"]["id"],
+        "candidate_id": recordings["candidate"]["id"],
+    }
+    response = api.post("/v1/comparisons", json=ids)
+    assert response.status_code == 202, response.text
+    created = response.json()
+    assert created["status"] == "queued"
+    assert response.headers["location"] == f"/v1/comparisons/{created['id']}"
+
+    done = wait_for(api, created["id"])
+    assert done["status"] == "succeeded", done
+    assert done["error"] is None
+    expected = compare(read_c3d(reference_file), read_c3d(candidate_file)).to_dict()
+    assert _core_result(done) == expected
+    assert done["indicators"] == {
+        "pearson": expected["indicators"]["pearson"],
+        "mse": expected["indicators"]["mse"],
+        "rmse": expected["indicators"]["rmse"],
+        "coverage": expected["coverage"],
+        "frames_compared": expected["frames_compared"],
+        "markers_compared": expected["markers_compared"],
+    }
+    created_at, started_at, finished_at = (
+        datetime.fromisoformat(done[key]) for key in ("created_at", "started_at", "finished_at")
+    )
+    assert created_at <= started_at <= finished_at
+
+
+def test_cli_compare_json_gives_the_same_indicators_as_the_api(
+    api: httpx.Client,
+    recordings: dict[str, dict[str, Any]],
+    reference_file: Path,
+    candidate_file: Path,
+) -> None:
+    # Must-show 1: the API's result is what `c3dsim compare --json` prints.
+    done = compare_ids(api, recordings["reference"]["id"], recordings["candidate"]["id"])
+    c3dsim = Path(sys.executable).with_name("c3dsim")  # the console script beside python
+    cli = subprocess.run(
+        [str(c3dsim), "compare", "--json", str(reference_file), str(candidate_file)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    assert _core_result(done) == json.loads(cli.stdout)
+
+
+def test_comparison_of_uploaded_files_in_one_multipart_request(
+    api: httpx.Client,
+    recordings: dict[str, dict[str, Any]],
+    reference_file: Path,
+    candidate_file: Path,
+) -> None:
+    with open(reference_file, "rb") as ref, open(candidate_file, "rb") as cand:
+        response = api.post(
+            "/v1/comparisons",
+            files={
+                "reference": (reference_file.name, ref),
+                "candidate": (candidate_file.name, cand),
+            },
+            data={"options": '{"method": "frame_by_frame"}'},
+        )
+    assert response.status_code == 202, response.text
+    created = response.json()
+    # The files were stored as recordings first, deduplicated like any upload.
+    assert created["reference_id"] == recordings["reference"]["id"]
+    assert created["candidate_id"] == recordings["candidate"]["id"]
+    assert wait_for(api, created["id"])["status"] == "succeeded"
+
+
+def test_a_comparison_with_no_common_markers_fails_with_its_reason(
+    api: httpx.Client, recordings: dict[str, dict[str, Any]], tmp_path: Path
+) -> None:
+    stranger = tmp_path / "stranger.c3d"
+    rng = np.random.default_rng(5)
+    write_c3d(stranger, rng.normal(size=(50, 3, 3)) * 100.0, ["ALIEN1", "ALIEN2", "ALIEN3"], 50.0)
+    with open(stranger, "rb") as file:
+        uploaded = api.post("/v1/recordings", files={"file": (stranger.name, file)})
+    assert uploaded.status_code == 201, uploaded.text
+    done = compare_ids(api, recordings["reference"]["id"], uploaded.json()["id"])
+    assert done["status"] == "failed"
+    assert done["error"]["code"] == "no_common_markers"
+    assert done["error"]["message"]
+    assert done["result"] is None and done["indicators"] is None
+
+
+def test_list_comparisons_filters_sorts_and_pages(
+    api: httpx.Client, recordings: dict[str, dict[str, Any]], tmp_path: Path, reference_file: Path
+) -> None:
+    # A recording of its own, so that the listing holds exactly what this test made.
+    own = tmp_path / "own.c3d"
+    own.write_bytes(reference_file.read_bytes() + b"\0\0")
+    with open(own, "rb") as file:
+        mine = api.post(
+            "/v1/recordings", files={"file": (own.name, file)}, data={"subject": "lister"}
+        ).json()["id"]
+    candidate = recordings["candidate"]["id"]
+    same = compare_ids(api, mine, mine)  # identical: r = 1, MSE = 0
+    forward = compare_ids(api, mine, candidate)
+    backward = compare_ids(api, candidate, mine)
+    made = {same["id"], forward["id"], backward["id"]}
+
+    def listed(**params: Any) -> list[dict[str, Any]]:
+        response = api.get("/v1/comparisons", params=params)
+        assert response.status_code == 200, response.text
+        items: list[dict[str, Any]] = response.json()["items"]
+        return items
+
+    by_recording = listed(recording_id=mine)
+    assert {c["id"] for c in by_recording} == made
+    assert [c["id"] for c in by_recording] == [backward["id"], forward["id"], same["id"]]
+    assert {c["id"] for c in listed(subject="lister")} == made
+    assert {c["id"] for c in listed(recording_id=mine, status="succeeded")} == made
+    assert listed(recording_id=mine, status="failed") == []
+
+    by_mse = listed(recording_id=mine, sort="mse")
+    assert by_mse[0]["id"] == same["id"] and by_mse[0]["indicators"]["mse"] == 0.0
+    mses = [c["indicators"]["mse"] for c in by_mse]
+    assert mses == sorted(mses)
+    pearsons = [c["indicators"]["pearson"] for c in listed(recording_id=mine, sort="-pearson")]
+    assert pearsons == sorted(pearsons, reverse=True)
+    assert pearsons[0] == pytest.approx(1.0)
+    assert "result" not in by_mse[0]  # the listing carries the pooled indicators only
+
+    first = api.get("/v1/comparisons", params={"recording_id": mine, "sort": "-rmse", "limit": 2})
+    page = first.json()
+    assert len(page["items"]) == 2 and page["next_cursor"]
+    rest = api.get(
+        "/v1/comparisons",
+        params={"recording_id": mine, "sort": "-rmse", "limit": 2, "cursor": page["next_cursor"]},
+    ).json()
+    assert len(rest["items"]) == 1 and rest["next_cursor"] is None
+    rmses = [c["indicators"]["rmse"] for c in page["items"] + rest["items"]]
+    assert rmses == sorted(rmses, reverse=True)
+
+
+def test_an_unknown_sort_names_the_parameter(api: httpx.Client) -> None:
+    body = assert_problem(api.get("/v1/comparisons", params={"sort": "speed"}), 422)
+    assert body["errors"][0]["field"] == "sort"
+
+
+def test_invalid_options_are_refused_naming_the_field(
+    api: httpx.Client, recordings: dict[str, dict[str, Any]]
+) -> None:
+    ids = {
+        "reference_id": recordings["reference"]["id"],
+        "candidate_id": recordings["candidate"]["id"],
+    }
+    before = api.get("/v1/comparisons", params={"limit": 500}).json()["items"]
+
+    wrong_method = api.post("/v1/comparisons", json={**ids, "options": {"method": "dtw"}})
+    body = assert_problem(wrong_method, 422, "invalid_options")
+    assert [e["field"] for e in body["errors"]] == ["options.method"]
+
+    unknown = api.post("/v1/comparisons", json={**ids, "options": {"window": 3}})
+    body = assert_problem(unknown, 422, "invalid_options")
+    assert [e["field"] for e in body["errors"]] == ["options.window"]
+
+    missing = api.post("/v1/comparisons", json={"reference_id": ids["reference_id"]})
+    body = assert_problem(missing, 422, "validation_error")
+    assert [e["field"] for e in body["errors"]] == ["candidate_id"]
+
+    assert api.get("/v1/comparisons", params={"limit": 500}).json()["items"] == before
+
+
+def test_unknown_ids_answer_404_problems(
+    api: httpx.Client, recordings: dict[str, dict[str, Any]]
+) -> None:
+    nobody = "4d1f6b4e-8c53-4a8e-9d6c-3a1f2b7e9c10"
+    assert_problem(api.get(f"/v1/recordings/{nobody}"), 404, "recording_not_found")
+    assert_problem(api.get(f"/v1/recordings/{nobody}/file"), 404, "recording_not_found")
+    assert_problem(api.get(f"/v1/comparisons/{nobody}"), 404, "comparison_not_found")
+    missing_candidate = api.post(
+        "/v1/comparisons",
+        json={"reference_id": recordings["reference"]["id"], "candidate_id": nobody},
+    )
+    body = assert_problem(missing_candidate, 404, "recording_not_found")
+    assert nobody in body["detail"]
+    assert_problem(api.get("/v1/no-such-thing"), 404, "not_found")
+    malformed = assert_problem(api.get("/v1/comparisons/not-a-uuid"), 422, "validation_error")
+    assert malformed["errors"][0]["field"] == "comparison_id"
+
+
+def test_prefer_wait_answers_once_the_comparison_has_finished(
+    api: httpx.Client, recordings: dict[str, dict[str, Any]]
+) -> None:
+    ids = {
+        "reference_id": recordings["candidate"]["id"],
+        "candidate_id": recordings["reference"]["id"],
+    }
+    created = api.post("/v1/comparisons", json=ids)
+    assert created.status_code == 202
+    # One request instead of a polling loop: it returns when the worker is done.
+    waited = api.get(created.headers["location"], headers={"Prefer": "wait=20"})
+    assert waited.status_code == 200
+    assert waited.headers["preference-applied"] == "wait=20"
+    assert waited.json()["status"] == "succeeded"
+    assert waited.json()["result"]["per_marker"]

@@ -1,0 +1,106 @@
+"""The Celery worker: ``celery -A worker.app:celery_app worker -Q interactive --pool prefork``.
+
+Each pool child opens its own engine and blob store after the fork
+(``worker_process_init``): a connection pool inherited across fork would
+share sockets between processes. Results are written to PostgreSQL, so the
+app has no result backend.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import redis
+from celery.signals import setup_logging, worker_process_init, worker_process_shutdown
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from services.db.session import make_engine, make_session_factory
+from services.logs import configure_logging
+from services.queue import make_celery
+from services.settings import Settings, get_settings
+from services.storage import BlobStore, LocalBlobStore
+
+log = logging.getLogger("c3dsim.worker")
+
+settings: Settings = get_settings()
+if settings.redis_url is None or settings.database_url is None:
+    raise RuntimeError("the worker needs DATABASE_URL and REDIS_URL (`make run` sets both)")
+
+celery_app = make_celery(
+    settings.redis_url,
+    visibility_timeout_s=settings.visibility_timeout_s,
+    task_time_limit_s=settings.task_time_limit_s,
+    name="c3dsim-worker",
+)
+celery_app.conf.update(
+    worker_concurrency=settings.worker_concurrency,
+    include=["worker.comparisons"],
+)
+
+
+@dataclass(frozen=True, slots=True)
+class WorkerServices:
+    engine: Engine
+    session_factory: sessionmaker[Session]
+    blobs: BlobStore
+    redis: redis.Redis  # for announcing finished comparisons
+
+
+_services: WorkerServices | None = None
+
+
+def _open() -> WorkerServices:
+    assert settings.database_url is not None and settings.redis_url is not None
+    # A child runs one task at a time: one connection, and one spare.
+    engine = make_engine(settings.database_url, pool_size=1, max_overflow=1)
+    return WorkerServices(
+        engine=engine,
+        session_factory=make_session_factory(engine),
+        blobs=LocalBlobStore(settings.data_dir / "blobs"),
+        redis=redis.Redis.from_url(
+            settings.redis_url, socket_connect_timeout=1.0, socket_timeout=1.0
+        ),
+    )
+
+
+def worker_services() -> WorkerServices:
+    """This process's engine and blob store (opened on first use under a non-forking pool)."""
+    global _services
+    if _services is None:
+        _services = _open()
+    return _services
+
+
+def _configure_logging(**_: Any) -> None:
+    # Connected, so Celery leaves logging alone: JSON lines like the API's.
+    configure_logging(settings.log_level)
+    # One line per task is ours ("comparison finished", with the comparison id
+    # and the duration); Celery's received/succeeded lines would repeat it.
+    # Its failures are logged at ERROR and still show.
+    for name in ("celery.worker.strategy", "celery.app.trace"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
+def _init_child(**_: Any) -> None:
+    global _services
+    _services = _open()
+    # Compile (or load from cache) the indicators kernel before the first task.
+    from services.indicators import warm_up
+
+    warm_up()
+    log.info("worker child ready")
+
+
+def _shutdown_child(**_: Any) -> None:
+    if _services is not None:
+        _services.engine.dispose()
+        _services.redis.close()
+
+
+# Connected by call, not decorator: Celery's signals are untyped.
+setup_logging.connect(_configure_logging)
+worker_process_init.connect(_init_child)
+worker_process_shutdown.connect(_shutdown_child)

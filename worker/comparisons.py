@@ -1,0 +1,54 @@
+"""The task that computes one comparison: ``c3dsim.run_comparison(comparison_id)``."""
+
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+
+from services.comparisons import run_comparison
+from services.errors import ComparisonNotFound
+from services.logs import log_context
+from services.queue import RUN_COMPARISON_TASK, announce_finished
+from worker.app import WorkerServices, celery_app, worker_services
+
+log = logging.getLogger("c3dsim.worker.comparisons")
+
+
+def _run(comparison_id: str) -> str:
+    """Idempotent: ``run_comparison`` claims the row first and upserts its result."""
+    with log_context(comparison_id=comparison_id):
+        try:
+            parsed = uuid.UUID(comparison_id)
+        except ValueError:
+            # Retrying cannot fix a malformed message.
+            log.error("task message with an invalid comparison id")
+            return "rejected"
+        services = worker_services()
+        began = time.perf_counter()
+        try:
+            status = run_comparison(
+                session_factory=services.session_factory,
+                blobs=services.blobs,
+                comparison_id=parsed,
+            )
+        except ComparisonNotFound:
+            log.error("task message for a comparison that does not exist")
+            return "rejected"
+        finally:
+            _announce(services, parsed)
+        duration_ms = round((time.perf_counter() - began) * 1000.0, 2)
+        log.info("comparison finished", extra={"status": status, "duration_ms": duration_ms})
+        return status
+
+
+def _announce(services: WorkerServices, comparison_id: uuid.UUID) -> None:
+    try:
+        announce_finished(services.redis, comparison_id)
+    except Exception as exc:
+        # Only a wake-up call: waiting requests re-read the row on their own.
+        log.warning("could not announce a finished comparison: %s", type(exc).__name__)
+
+
+# Registered by call, not as a decorator: Celery's decorator is untyped.
+run_comparison_task = celery_app.task(name=RUN_COMPARISON_TASK)(_run)
