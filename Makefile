@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: test lint unit bench demo lock clean
+.PHONY: run test lint unit bench demo lock clean
 
 $(BIN)/.installed: pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
@@ -11,12 +11,17 @@ $(BIN)/.installed: pyproject.toml requirements.lock
 	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps -e .
 	touch $@
 
+## The service: embedded PostgreSQL and Redis unless DATABASE_URL/REDIS_URL are set,
+## migrations, the API on http://127.0.0.1:$${PORT:-8000} and a worker. Ctrl-C stops all.
+run: $(BIN)/.installed
+	$(BIN)/python -m services.stack.run
+
 ## The whole suite: lint, types, then every test (what .ci/run calls).
 test: lint unit
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check services api worker tests benchmarks
-	$(BIN)/ruff format --check services api worker tests benchmarks
+	$(BIN)/ruff check services api worker migrations tests benchmarks
+	$(BIN)/ruff format --check services api worker migrations tests benchmarks
 	$(BIN)/mypy
 
 unit: $(BIN)/.installed

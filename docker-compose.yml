@@ -1,5 +1,21 @@
-# Production path, with official images. The API and worker services are added
-# with issue 3; today the core runs as a library and the `c3dsim` CLI.
+# Production path, with official images. It cannot run on the development
+# machines (no Docker engine); tests/test_compose.py keeps it consistent with
+# the code. `docker compose up --build` serves on http://localhost:8000.
+x-c3dsim: &c3dsim
+  build: .
+  image: c3dsim:latest
+  environment: &c3dsim-env
+    DATABASE_URL: postgresql://c3dsim:c3dsim@postgres:5432/c3dsim
+    REDIS_URL: redis://redis:6379/0
+    C3DSIM_DATA_DIR: /data
+    C3DSIM_UPLOAD_LIMIT_BYTES: "268435456"
+    C3DSIM_WORKER_CONCURRENCY: "2"
+    C3DSIM_TASK_TIME_LIMIT_S: "300"
+    C3DSIM_VISIBILITY_TIMEOUT_S: "3600"
+  volumes:
+    # Originals and parsed arrays: the API writes them, the workers read them.
+    - blobs:/data
+
 services:
   postgres:
     image: postgres:18
@@ -17,7 +33,7 @@ services:
 
   redis:
     image: redis:7
-    command: ["redis-server", "--appendonly", "yes"]
+    command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec"]
     volumes:
       - redis-data:/data
     healthcheck:
@@ -26,6 +42,40 @@ services:
       timeout: 3s
       retries: 20
 
+  migrate:
+    <<: *c3dsim
+    command: ["alembic", "upgrade", "head"]
+    restart: "no"
+    depends_on:
+      postgres:
+        condition: service_healthy
+
+  api:
+    <<: *c3dsim
+    command: ["uvicorn", "api.main:app", "--host", "0.0.0.0", "--port", "8000", "--no-access-log"]
+    ports:
+      - "8000:8000"
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+      redis:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 10
+
+  worker:
+    <<: *c3dsim
+    command: ["celery", "-A", "worker.app:celery_app", "worker", "--queues", "interactive", "--concurrency", "2", "--pool", "prefork", "--loglevel", "INFO", "--without-gossip", "--without-mingle"]
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+      redis:
+        condition: service_healthy
+
 volumes:
   postgres-data:
   redis-data:
+  blobs:
