@@ -31,6 +31,7 @@ unit: $(BIN)/.installed
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_indicators.py
 	$(BIN)/python benchmarks/bench_parse.py
+	$(BIN)/python benchmarks/bench_service.py
 
 ## Two synthetic rowing recordings, compared.
 demo: $(BIN)/.installed
