@@ -37,7 +37,9 @@ def test_redis_keeps_an_append_only_file_on_a_volume(compose: dict) -> None:
     assert any(v.endswith(":/data") for v in redis["volumes"])
 
 
-def test_every_long_running_service_has_a_healthcheck_and_waits_for_its_dependencies(compose: dict) -> None:
+def test_every_long_running_service_has_a_healthcheck_and_waits_for_its_dependencies(
+    compose: dict,
+) -> None:
     services = compose["services"]
     for name in ("postgres", "redis", "api", "worker"):
         assert "healthcheck" in services[name], name
