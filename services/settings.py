@@ -32,6 +32,31 @@ class Settings(BaseSettings):
     )
     log_level: str = Field(default="INFO", validation_alias="C3DSIM_LOG_LEVEL")
 
+    # Fault tolerance: the sweeper re-publishes comparisons stuck in `queued`
+    # and recovers `running` ones whose worker died; `max_attempts` ends a job
+    # that keeps killing workers.
+    sweep_interval_s: float = Field(default=5.0, gt=0, validation_alias="C3DSIM_SWEEP_INTERVAL_S")
+    stuck_queued_after_s: float = Field(
+        default=30.0, gt=0, validation_alias="C3DSIM_STUCK_QUEUED_AFTER_S"
+    )
+    max_attempts: int = Field(default=3, gt=0, validation_alias="C3DSIM_MAX_ATTEMPTS")
+    idempotency_ttl_s: int = Field(
+        default=24 * 3600, gt=0, validation_alias="C3DSIM_IDEMPOTENCY_TTL_S"
+    )
+
+    # Webhooks: hosts or networks (comma separated, e.g. "127.0.0.1,::1") that
+    # callbacks may reach although they are loopback/private/link-local.
+    webhook_allow_hosts: str = Field(default="", validation_alias="C3DSIM_WEBHOOK_ALLOW_HOSTS")
+    webhook_timeout_s: float = Field(
+        default=10.0, gt=0, validation_alias="C3DSIM_WEBHOOK_TIMEOUT_S"
+    )
+    webhook_max_attempts: int = Field(
+        default=8, gt=0, validation_alias="C3DSIM_WEBHOOK_MAX_ATTEMPTS"
+    )
+
+    # Security: per-key requests per minute (0: no limit).
+    rate_limit_per_minute: int = Field(default=0, ge=0, validation_alias="C3DSIM_RATE_LIMIT")
+
     @model_validator(mode="after")
     def _redelivery_after_the_longest_task(self) -> Settings:
         # Redis redelivers an unacknowledged task after the visibility timeout;
