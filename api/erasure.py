@@ -1,0 +1,51 @@
+"""``POST /v1/erasures``: erase a subject (a person) from the tenant's data.
+
+A POST with the name in the body rather than ``DELETE /v1/subjects/{name}``:
+request paths are written to the access log, and a name is personal data.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+from fastapi import APIRouter
+from pydantic import BaseModel, ConfigDict, Field
+
+from api.deps import ServicesDep, TenantDep
+from api.problems import MEDIA_TYPE
+from services.erasure import delete_unreferenced, erase_subject
+
+router = APIRouter(prefix="/v1/erasures", tags=["erasure"])
+
+_PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
+
+
+class ErasureRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    subject: str = Field(
+        min_length=1, max_length=200, pattern="^[^\x00]*$", description="the subject's name"
+    )
+
+
+class ErasureOut(BaseModel):
+    recordings_deleted: int
+    blobs_deleted: int
+
+
+@router.post(
+    "",
+    response_model=ErasureOut,
+    summary="Erase a subject: every recording of theirs and their name wherever it is stored",
+    description="Deletes each of the tenant's recordings with this `subject` (as `DELETE "
+    "/v1/recordings/{id}` would: originals and arrays go unless another recording shares "
+    "them; comparisons keep their numbers) and removes the name from the tags and metadata "
+    "of the tenant's other recordings. Erasing a name that is stored nowhere is not an error.",
+    responses={422: _PROBLEM},
+)
+def erase(body: ErasureRequest, services: ServicesDep, tenant_id: TenantDep) -> ErasureOut:
+    with services.session_factory() as session:
+        erased = erase_subject(session=session, tenant_id=tenant_id, subject=body.subject)
+        session.commit()
+        gone = delete_unreferenced(session=session, blobs=services.blobs, keys=erased.blob_keys)
+    return ErasureOut(recordings_deleted=erased.recordings, blobs_deleted=len(gone))

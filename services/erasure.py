@@ -1,0 +1,165 @@
+"""Deleting recordings (one, or all of a subject) and collecting blobs nobody refers to.
+
+Originals and parsed arrays are content-addressed and shared: a blob goes
+only when no recording of any tenant refers to it any more. Rows are deleted
+in the caller's transaction; blobs only after it has committed
+(``delete_unreferenced``), so a rollback never leaves a row without its file.
+
+Comparisons outlive their recordings: the database sets their
+``reference_id``/``candidate_id`` to NULL (ON DELETE SET NULL) and their
+numbers stay. A comparison still queued cannot run any more and is failed.
+Comparison results hold labels and indicators, never subject names.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any, Final, Protocol
+
+from sqlalchemy import Text, cast, delete, or_, select, update
+from sqlalchemy.orm import Session
+from sqlalchemy.sql import ColumnElement
+
+from services.db.models import ComparisonRow, RecordingRow, utcnow
+from services.storage.blobs import BlobStore, original_key
+
+RECORDING_DELETED: Final = "recording_deleted"
+# A blob younger than this may belong to an upload whose row is not committed yet.
+ORPHAN_MIN_AGE_S: Final = 3600.0
+
+
+class ListableBlobStore(BlobStore, Protocol):
+    def iter_blobs(self) -> Iterator[tuple[str, float]]:
+        """Every key with its modification time (epoch seconds)."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class Erased:
+    """What a deletion removed from the database, and the blobs it may have orphaned."""
+
+    recordings: int
+    blob_keys: frozenset[str]
+
+
+def delete_recording(
+    *, session: Session, tenant_id: uuid.UUID, recording_id: uuid.UUID
+) -> Erased | None:
+    """Delete the tenant's recording; None if it has none with this id. Flushes, never commits."""
+    erased = _delete_where(
+        session, RecordingRow.tenant_id == tenant_id, RecordingRow.id == recording_id
+    )
+    return erased if erased.recordings else None
+
+
+def erase_subject(*, session: Session, tenant_id: uuid.UUID, subject: str) -> Erased:
+    """Delete every recording of the subject, and the name from the tenant's other recordings.
+
+    The name may also appear in another recording's tags or as a value of its
+    metadata (say ``{"coach": "anna"}``): those entries are removed too.
+    Flushes, never commits.
+    """
+    erased = _delete_where(
+        session, RecordingRow.tenant_id == tenant_id, RecordingRow.subject == subject
+    )
+    # A coarse text match first, the exact one in Python (_without).
+    others = session.scalars(
+        select(RecordingRow).where(
+            RecordingRow.tenant_id == tenant_id,
+            or_(
+                RecordingRow.tags.contains([subject]),
+                cast(RecordingRow.meta, Text).contains(subject, autoescape=True),
+            ),
+        )
+    )
+    for row in others:
+        row.tags = [tag for tag in row.tags if tag != subject]
+        row.meta = {k: _without(v, subject) for k, v in row.meta.items() if v != subject}
+    session.flush()
+    return erased
+
+
+def delete_unreferenced(*, session: Session, blobs: BlobStore, keys: Iterable[str]) -> list[str]:
+    """Delete those of ``keys`` that no recording refers to; the keys deleted.
+
+    Call after the deleting transaction has committed.
+    """
+    candidates = set(keys)
+    gone = sorted(candidates - _referenced(session, candidates))
+    for key in gone:
+        blobs.delete(key)
+    return gone
+
+
+def collect_orphans(
+    blobs: ListableBlobStore, session: Session, *, min_age_s: float = ORPHAN_MIN_AGE_S
+) -> list[str]:
+    """Delete every blob no recording refers to (and older than ``min_age_s``); the keys.
+
+    What a crash between a commit and ``delete_unreferenced`` leaves behind,
+    or an upload whose row never made it. Young blobs are spared: an upload
+    writes its blobs before its row commits.
+    """
+    cutoff = time.time() - min_age_s
+    old = {key for key, modified in blobs.iter_blobs() if modified <= cutoff}
+    gone = sorted(old - _referenced(session, old))
+    for key in gone:
+        blobs.delete(key)
+    return gone
+
+
+def _delete_where(session: Session, *conditions: ColumnElement[bool]) -> Erased:
+    doomed = session.execute(
+        select(RecordingRow.id, RecordingRow.sha256, RecordingRow.arrays_key)
+        .where(*conditions)
+        .with_for_update()
+    ).all()
+    if not doomed:
+        return Erased(recordings=0, blob_keys=frozenset())
+    ids = [row.id for row in doomed]
+    # A queued comparison of a deleted recording could never be claimed.
+    session.execute(
+        update(ComparisonRow)
+        .where(
+            ComparisonRow.status == "queued",
+            or_(ComparisonRow.reference_id.in_(ids), ComparisonRow.candidate_id.in_(ids)),
+        )
+        .values(
+            status="failed",
+            error_code=RECORDING_DELETED,
+            error_message="a recording of this comparison was deleted before it ran",
+            finished_at=utcnow(),
+        )
+    )
+    session.execute(delete(RecordingRow).where(RecordingRow.id.in_(ids)))
+    session.flush()
+    keys = {original_key(row.sha256) for row in doomed} | {row.arrays_key for row in doomed}
+    return Erased(recordings=len(ids), blob_keys=frozenset(keys))
+
+
+def _referenced(session: Session, keys: set[str]) -> set[str]:
+    """Those of ``keys`` some recording (of any tenant) still refers to."""
+    if not keys:
+        return set()
+    shas = {key.rsplit("/", 1)[-1] for key in keys if key.startswith("originals/")}
+    referenced = set(
+        session.scalars(select(RecordingRow.arrays_key).where(RecordingRow.arrays_key.in_(keys)))
+    )
+    if shas:
+        found = session.scalars(
+            select(RecordingRow.sha256).where(RecordingRow.sha256.in_(shas)).distinct()
+        )
+        referenced |= {original_key(sha) for sha in found}
+    return referenced
+
+
+def _without(value: Any, name: str) -> Any:
+    """``value`` with every JSON value equal to ``name`` removed (at any depth)."""
+    if isinstance(value, dict):
+        return {k: _without(v, name) for k, v in value.items() if v != name}
+    if isinstance(value, list):
+        return [_without(v, name) for v in value if v != name]
+    return value
