@@ -1,0 +1,40 @@
+"""Webhooks: endpoints a tenant registers, signed deliveries of events, and their retries.
+
+Modules: ``endpoints`` (the registry), ``events`` (deliveries enqueued with the
+status change that causes them), ``delivery`` (the worker's sending loop and
+retry schedule), ``signing`` (Standard Webhooks), ``ssrf`` (the URL guard).
+"""
+
+from services.webhooks.delivery import DeliveryPolicy, any_due, deliver_due
+from services.webhooks.endpoints import (
+    EVENT_TYPES,
+    UnknownEventType,
+    WebhookNotFound,
+    create_endpoint,
+    delete_endpoint,
+    get_endpoint,
+    list_deliveries,
+    list_endpoints,
+    rotate_secret,
+)
+from services.webhooks.events import enqueue_comparison_deliveries
+from services.webhooks.ssrf import AllowList, UnsafeURL, check_url
+
+__all__ = [
+    "EVENT_TYPES",
+    "AllowList",
+    "DeliveryPolicy",
+    "UnknownEventType",
+    "UnsafeURL",
+    "WebhookNotFound",
+    "any_due",
+    "check_url",
+    "create_endpoint",
+    "delete_endpoint",
+    "deliver_due",
+    "enqueue_comparison_deliveries",
+    "get_endpoint",
+    "list_deliveries",
+    "list_endpoints",
+    "rotate_secret",
+]

@@ -1,0 +1,97 @@
+"""Turning a finished comparison into deliveries, in the transaction that finishes it.
+
+Written with the status change, a delivery cannot be lost between the commit
+and a publish: the task published afterwards only speeds it up; the
+periodic scan finds it anyway.
+"""
+
+from __future__ import annotations
+
+import uuid
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from services.db.models import ComparisonRow, utcnow
+from services.db.models_webhooks import WebhookDeliveryRow, WebhookEndpointRow
+
+
+def result_path(comparison_id: uuid.UUID) -> str:
+    # Relative: the service has no setting for its public base URL yet.
+    return f"/v1/comparisons/{comparison_id}"
+
+
+def comparison_event(row: ComparisonRow, *, now: datetime) -> tuple[str, dict[str, Any]]:
+    event_type = f"comparison.{row.status}"
+    error = (
+        None if row.error_code is None else {"code": row.error_code, "message": row.error_message}
+    )
+    payload = {
+        "type": event_type,
+        "timestamp": now.astimezone(UTC).isoformat().replace("+00:00", "Z"),
+        "data": {
+            "comparison_id": str(row.id),
+            "status": row.status,
+            "indicators": {"pearson": row.pearson, "mse": row.mse, "rmse": row.rmse},
+            "error": error,
+            "url": result_path(row.id),
+        },
+    }
+    return event_type, payload
+
+
+def enqueue_event(
+    *,
+    session: Session,
+    tenant_id: uuid.UUID,
+    event_type: str,
+    payload: dict[str, Any],
+    callback_url: str | None = None,
+) -> int:
+    """One pending delivery per endpoint subscribed to ``event_type`` (and the callback); no commit.
+
+    Returns how many deliveries were added.
+    """
+    endpoints = session.scalars(
+        select(WebhookEndpointRow).where(
+            WebhookEndpointRow.tenant_id == tenant_id,
+            WebhookEndpointRow.disabled_at.is_(None),
+            WebhookEndpointRow.event_types.contains([event_type]),
+        )
+    )
+    targets: list[tuple[uuid.UUID | None, str]] = [(e.id, e.url) for e in endpoints]
+    if callback_url:
+        targets.append((None, callback_url))
+    now = utcnow()
+    for endpoint_id, url in targets:
+        session.add(
+            WebhookDeliveryRow(
+                tenant_id=tenant_id,
+                endpoint_id=endpoint_id,
+                url=url,
+                event_type=event_type,
+                payload=payload,
+                msg_id=f"msg_{uuid.uuid4().hex}",
+                next_attempt_at=now,
+            )
+        )
+    session.flush()
+    return len(targets)
+
+
+def enqueue_comparison_deliveries(*, session: Session, comparison_id: uuid.UUID) -> int:
+    """The deliveries of a comparison's final status; call in the transaction that set it."""
+    session.flush()
+    row = session.get(ComparisonRow, comparison_id, populate_existing=True)
+    if row is None or row.status not in ("succeeded", "failed"):
+        return 0
+    event_type, payload = comparison_event(row, now=utcnow())
+    return enqueue_event(
+        session=session,
+        tenant_id=row.tenant_id,
+        event_type=event_type,
+        payload=payload,
+        callback_url=row.callback_url,
+    )
