@@ -10,7 +10,7 @@ from importlib import metadata
 import redis.asyncio
 from fastapi import FastAPI
 
-from api import comparisons, health, problems, recordings
+from api import comparisons, erasure, health, problems, recordings, webhooks
 from api.completions import Completions
 from api.deps import AppServices
 from api.middleware import RequestContextMiddleware
@@ -94,6 +94,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.include_router(recordings.router)
     app.include_router(comparisons.router)
+    app.include_router(webhooks.router)
+    app.include_router(erasure.router)
     app.include_router(health.router)
     problems.install(app)
     app.add_middleware(RequestContextMiddleware)

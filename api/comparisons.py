@@ -18,8 +18,9 @@ from pydantic import AnyHttpUrl, BaseModel, ConfigDict, Field, ValidationError
 from starlette.requests import ClientDisconnect
 
 from api.completions import RECHECK_S
-from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
+from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
 from api.forms import MalformedForm
+from api.idempotency import IdempotencyDep
 from api.problems import MEDIA_TYPE, Problem, field_error
 from api.recordings import store_received
 from api.uploads import ReceivedForm, receive_form
@@ -34,6 +35,7 @@ from services.errors import ComparisonNotFound
 from services.options import validate_options
 from services.queue import publish_comparison
 from services.recordings import RecordingMeta
+from services.webhooks import AllowList, UnsafeURL, check_url
 
 log = logging.getLogger("c3dsim.api.comparisons")
 
@@ -77,8 +79,10 @@ class ComparisonFailure(BaseModel):
 class ComparisonSummary(BaseModel):
     id: uuid.UUID
     status: Status
-    reference_id: uuid.UUID
-    candidate_id: uuid.UUID
+    reference_id: uuid.UUID | None = Field(description="null once the recording is deleted")
+    candidate_id: uuid.UUID | None = Field(description="null once the recording is deleted")
+    reference_deleted: bool
+    candidate_deleted: bool
     options: dict[str, Any]
     callback_url: str | None
     created_at: datetime
@@ -97,6 +101,9 @@ class ComparisonSummary(BaseModel):
             "status": row.status,
             "reference_id": row.reference_id,
             "candidate_id": row.candidate_id,
+            # The comparison keeps its numbers after a recording is deleted.
+            "reference_deleted": row.reference_id is None,
+            "candidate_deleted": row.candidate_id is None,
             "options": row.options,
             "callback_url": row.callback_url,
             "created_at": row.created_at,
@@ -166,6 +173,12 @@ def _create_and_publish(
     options: dict[str, Any] | None,
     callback_url: str | None,
 ) -> ComparisonRow:
+    if callback_url is not None:
+        # The SSRF guard, as for /v1/webhooks (and again before every send).
+        try:
+            check_url(callback_url, allow=AllowList.parse(services.settings.webhook_allow_hosts))
+        except UnsafeURL as exc:
+            raise field_error("callback_url", exc.message, code=exc.code) from None
     with services.session_factory() as session:
         row = create_comparison(
             session=session,
@@ -241,7 +254,9 @@ async def _multipart_request(
     responses={404: _PROBLEM, 413: _PROBLEM, 415: _PROBLEM, 422: _PROBLEM},
     openapi_extra=_CREATE_BODY,
 )
-async def create(request: Request, services: ServicesDep, tenant_id: TenantDep) -> JSONResponse:
+async def create(
+    request: Request, services: ServicesDep, tenant_id: TenantDep, idempotency: IdempotencyDep
+) -> JSONResponse:
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if content_type == "multipart/form-data":
         reference_id, candidate_id, options, callback_url = await _multipart_request(
@@ -258,13 +273,32 @@ async def create(request: Request, services: ServicesDep, tenant_id: TenantDep) 
             "unsupported_media_type",
             "send application/json or multipart/form-data",
         )
-    row = await run_in_threadpool(
-        _create_and_publish, services, tenant_id, reference_id, candidate_id, options, callback_url
+    # What the request asks for, once read: a multipart retry's files are stored
+    # recordings by now (the same bytes: the same ids), its boundary is new.
+    replay = await idempotency.begin(
+        {
+            "reference_id": reference_id,
+            "candidate_id": candidate_id,
+            "options": options,
+            "callback_url": callback_url,
+        }
     )
-    return JSONResponse(
-        ComparisonSummary.of(row).model_dump(mode="json"),
-        status_code=202,
-        headers={"Location": f"/v1/comparisons/{row.id}"},
+    if replay is not None:
+        return replay
+    try:
+        row = await run_in_threadpool(
+            _create_and_publish,
+            services, tenant_id, reference_id, candidate_id, options, callback_url,
+        )  # fmt: skip
+    except Exception:
+        await idempotency.abandon()
+        raise
+    return await idempotency.finish(
+        JSONResponse(
+            ComparisonSummary.of(row).model_dump(mode="json"),
+            status_code=202,
+            headers={"Location": f"/v1/comparisons/{row.id}"},
+        )
     )
 
 
@@ -342,7 +376,7 @@ def list_(
     session: SessionDep,
     tenant_id: TenantDep,
     recording_id: uuid.UUID | None = None,
-    subject: str | None = None,
+    subject: StoredText | None = None,
     status: Status | None = None,
     sort: str = "-created_at",
     cursor: str | None = None,

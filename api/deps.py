@@ -9,13 +9,13 @@ from typing import Annotated
 
 import redis.asyncio
 from celery import Celery
-from fastapi import Depends, Request
+from fastapi import Depends, Query, Request
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from api.auth import require_tenant
 from api.completions import Completions
 from api.sandboxes import SandboxPool
-from services.db.models import DEFAULT_TENANT_ID
 from services.settings import Settings
 from services.storage import BlobStore
 
@@ -52,11 +52,10 @@ def get_session(services: ServicesDep) -> Iterator[Session]:
         yield session
 
 
-def get_tenant() -> uuid.UUID:
-    # Every request belongs to the default tenant until API keys arrive.
-    return DEFAULT_TENANT_ID
-
+# Text a query may filter on: PostgreSQL text holds no NUL, so a NUL is refused (422).
+StoredText = Annotated[str, Query(pattern="^[^\x00]*$", max_length=200)]
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
-TenantDep = Annotated[uuid.UUID, Depends(get_tenant)]
+# The tenant of the request's API key (401 without a valid one): see api.auth.
+TenantDep = Annotated[uuid.UUID, Depends(require_tenant)]

@@ -38,6 +38,7 @@ from services.errors import (
 )
 from services.logs import current_request_id
 from services.storage import UploadTooLarge
+from services.webhooks import UnsafeURL, WebhookNotFound
 
 log = logging.getLogger("c3dsim.api")
 
@@ -108,7 +109,7 @@ def _problem_of(exc: Exception) -> Problem:
         return Problem(422, exc.code, exc.message, title="The file could not be read as C3D")
     if isinstance(exc, UploadTooLarge):
         return Problem(413, exc.code, exc.message, extensions={"limit_bytes": exc.limit_bytes})
-    if isinstance(exc, RecordingNotFound | ComparisonNotFound):
+    if isinstance(exc, RecordingNotFound | ComparisonNotFound | WebhookNotFound):
         return Problem(404, exc.code, exc.message)
     if isinstance(exc, InvalidOptions):
         errors = [
@@ -117,6 +118,8 @@ def _problem_of(exc: Exception) -> Problem:
             for e in exc.errors
         ]  # fmt: skip
         return Problem(422, exc.code, exc.message, title="Invalid request", errors=errors)
+    if isinstance(exc, UnsafeURL):
+        return field_error("url", exc.message, code=exc.code)
     if isinstance(exc, InvalidCursor):
         return field_error("cursor", exc.message, location="query", code=exc.code)
     if isinstance(exc, InvalidSort):

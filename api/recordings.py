@@ -10,14 +10,16 @@ from typing import Annotated, Any, BinaryIO, Final
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse, StreamingResponse
+from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel
 
-from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
+from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
+from api.idempotency import IdempotencyDep
 from api.problems import MEDIA_TYPE
 from api.uploads import ReceivedFile, ReceivedForm, receive_form
 from services.c3d import C3DError
 from services.db.models import RecordingRow
+from services.erasure import delete_recording, delete_unreferenced
 from services.errors import RecordingNotFound
 from services.recordings import RecordingMeta, get_recording, list_recordings, store_upload
 from services.storage import original_key
@@ -167,23 +169,37 @@ def store_received(
     openapi_extra=_UPLOAD_FORM,
 )
 async def upload_recording(
-    request: Request, services: ServicesDep, tenant_id: TenantDep
+    request: Request, services: ServicesDep, tenant_id: TenantDep, idempotency: IdempotencyDep
 ) -> JSONResponse:
     form = await receive_form(
         request, settings=services.settings, file_fields=(FILE_FIELD,), text_fields=META_FIELDS
     )
     try:
         meta = recording_meta(form)
-        row, created = await run_in_threadpool(
-            store_received, services, tenant_id, form.files[FILE_FIELD], meta
+        received = form.files[FILE_FIELD]
+        # The file's hash and the form's fields, not the raw body: a retry of
+        # the same upload comes with a new multipart boundary.
+        replay = await idempotency.begin(
+            {"sha256": received.upload.sha256, "filename": received.filename, **form.fields}
         )
+        if replay is not None:
+            return replay
+        try:
+            row, created = await run_in_threadpool(
+                store_received, services, tenant_id, received, meta
+            )
+        except Exception:
+            await idempotency.abandon()
+            raise
     finally:
         form.discard()
     body = RecordingOut.of(row).model_dump(mode="json")
-    return JSONResponse(
-        body,
-        status_code=201 if created else 200,
-        headers={"Location": f"/v1/recordings/{row.id}"},
+    return await idempotency.finish(
+        JSONResponse(
+            body,
+            status_code=201 if created else 200,
+            headers={"Location": f"/v1/recordings/{row.id}"},
+        )
     )
 
 
@@ -191,9 +207,9 @@ async def upload_recording(
 def list_(
     session: SessionDep,
     tenant_id: TenantDep,
-    subject: str | None = None,
-    session_name: Annotated[str | None, Query(alias="session")] = None,
-    tag: str | None = None,
+    subject: StoredText | None = None,
+    session_name: Annotated[StoredText | None, Query(alias="session")] = None,
+    tag: StoredText | None = None,
     sha256: Annotated[
         str | None, Query(pattern="^[0-9a-fA-F]{64}$", description="hex SHA-256 of the file")
     ] = None,
@@ -271,3 +287,24 @@ def _safe_filename(name: str | None) -> str | None:
     base = name.replace("\\", "/").rsplit("/", 1)[-1]
     cleaned = re.sub(r"[^A-Za-z0-9._ -]", "_", base).strip()
     return cleaned or None
+
+
+@router.delete(
+    "/{recording_id}",
+    status_code=204,
+    summary="Delete a recording: its row, its original and its parsed arrays",
+    description="The original and the arrays are removed unless another recording (of any "
+    "tenant) was made from the same bytes. Comparisons of the recording keep their numbers; "
+    "they show `reference_deleted` / `candidate_deleted`. A comparison still queued fails "
+    "with `recording_deleted`.",
+    responses={404: _PROBLEM},
+)
+def delete(recording_id: uuid.UUID, services: ServicesDep, tenant_id: TenantDep) -> Response:
+    with services.session_factory() as session:
+        erased = delete_recording(session=session, tenant_id=tenant_id, recording_id=recording_id)
+        if erased is None:
+            raise RecordingNotFound(recording_id)
+        session.commit()
+        # After the commit: a rollback must not leave a row without its file.
+        delete_unreferenced(session=session, blobs=services.blobs, keys=erased.blob_keys)
+    return Response(status_code=204)

@@ -25,6 +25,7 @@ from services.storage import Upload, UploadTooLarge, receive_upload
 # Room for the boundaries, part headers and text fields around the files.
 _FORM_OVERHEAD_BYTES: Final = 2**20
 _TEXT_LIMIT: Final = 200
+_NOT_STORABLE: Final = "holds a NUL character or an unpaired surrogate, which cannot be stored"
 
 
 @dataclass(slots=True)
@@ -78,7 +79,29 @@ class ReceivedForm:
             raise field_error(name, f"not valid JSON ({exc})") from None
         if not isinstance(value, dict):
             raise field_error(name, "must be a JSON object")
+        if not _storable(value):
+            raise field_error(name, _NOT_STORABLE)
         return value
+
+
+def _storable(value: Any) -> bool:
+    """Whether PostgreSQL can store every string in ``value``: no NUL, no lone surrogate.
+
+    JSON's ``\\u0000`` and ``\\ud800`` escapes parse fine in Python, and JSONB refuses both.
+    """
+    if isinstance(value, str):
+        if "\x00" in value:
+            return False
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            return False
+        return True
+    if isinstance(value, dict):
+        return all(_storable(k) and _storable(v) for k, v in value.items())
+    if isinstance(value, list):
+        return all(_storable(v) for v in value)
+    return True
 
 
 def upload_tmp_dir(settings: Settings) -> Path:
@@ -118,9 +141,14 @@ async def receive_form(
                 upload = await receive_upload(
                     part.chunks(), tmp_dir=upload_tmp_dir(settings), limit_bytes=limit
                 )
-                received.files[part.name] = ReceivedFile(upload, part.filename)
+                # The client's name is metadata only; PostgreSQL text holds no NUL.
+                filename = None if part.filename is None else part.filename.replace("\x00", "")
+                received.files[part.name] = ReceivedFile(upload, filename)
             elif part.name in text_fields:
-                received.fields.setdefault(part.name, []).append(await part.read_text())
+                value = await part.read_text()
+                if "\x00" in value:
+                    raise field_error(part.name, _NOT_STORABLE)
+                received.fields.setdefault(part.name, []).append(value)
             else:
                 expected = ", ".join(sorted([*file_fields, *text_fields]))
                 raise field_error(part.name, f"unknown form field (expected: {expected})")

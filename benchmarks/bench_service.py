@@ -48,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from services.c3d import read_c3d
 from services.c3d.write import write_c3d
 from services.indicators import compare, warm_up
+from tests.e2e.client import bearer, make_key
 from tests.e2e.stack import running_stack
 
 FRAMES, MARKERS, RATE_HZ = 600, 50, 100.0
@@ -212,7 +213,10 @@ async def bench(args: argparse.Namespace, base: Path) -> None:
     env = {"C3DSIM_LOG_LEVEL": args.log_level}
     with running_stack(base / "stack", worker_concurrency=args.workers, env=env) as stack:
         limits = httpx.Limits(max_connections=args.clients * 2, max_keepalive_connections=64)
-        async with httpx.AsyncClient(base_url=stack.url, timeout=60.0, limits=limits) as client:
+        headers = bearer(make_key(stack.database_url, name="bench"))
+        async with httpx.AsyncClient(
+            base_url=stack.url, timeout=60.0, limits=limits, headers=headers
+        ) as client:
             ids = []
             for path in paths:
                 with open(path, "rb") as file:

@@ -25,6 +25,7 @@ import numpy as np
 from sqlalchemy import Boolean, Table, bindparam, delete, literal_column, select, text, update
 from sqlalchemy.dialects.postgresql import UUID
 from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
 from services.c3d.arrays import recording_from_npz
@@ -38,6 +39,7 @@ from services.db.models import (
 from services.errors import ComparisonNotFound
 from services.indicators import ComparisonResult, NothingToCompare, compare
 from services.storage.blobs import BlobStore
+from services.webhooks.events import enqueue_comparison_deliveries
 
 logger = logging.getLogger(__name__)
 
@@ -70,6 +72,12 @@ _INSERT_MARKERS: Final = text(
 
 
 @dataclass(frozen=True, slots=True)
+class RunOutcome:
+    status: str  # the comparison's final status: succeeded or failed
+    deliveries: int = 0  # webhook deliveries this run enqueued (worth a prompt send)
+
+
+@dataclass(frozen=True, slots=True)
 class _Claim:
     reference_arrays_key: str
     candidate_arrays_key: str
@@ -77,8 +85,8 @@ class _Claim:
 
 def run_comparison(
     *, session_factory: Callable[[], Session], blobs: BlobStore, comparison_id: uuid.UUID
-) -> str:
-    """Run the comparison and return its final status (``succeeded`` or ``failed``).
+) -> RunOutcome:
+    """Run the comparison; the outcome holds its final status (``succeeded`` or ``failed``).
 
     ``NothingToCompare`` ends as ``failed`` with its code and message. Any
     other exception ends as ``failed`` with code ``internal_error``, is logged
@@ -93,7 +101,7 @@ def run_comparison(
             )
             if status is None:
                 raise ComparisonNotFound(comparison_id)
-            return status
+            return RunOutcome(status)
     try:
         started = time.perf_counter()
         # Parsed at upload; a comparison never runs the C3D reader.
@@ -102,11 +110,20 @@ def run_comparison(
         result = compare(reference, candidate)
         duration_ms = (time.perf_counter() - started) * 1000.0
         with session_factory() as session, session.begin():
-            _write_result(session, comparison_id, result, duration_ms)
+            deliveries = _write_result(session, comparison_id, result, duration_ms)
     except NothingToCompare as exc:
-        _record_failure(session_factory, comparison_id, exc.code, exc.message)
-        return "failed"
-    except Exception:
+        return RunOutcome(
+            "failed", _record_failure(session_factory, comparison_id, exc.code, exc.message)
+        )
+    except Exception as exc:
+        if _database_unavailable(exc):
+            # Not this comparison's fault: it stays `running`, and the sweeper
+            # queues it again once the run is overdue.
+            logger.warning(
+                "database unavailable while running; left for the sweeper",
+                extra={"comparison_id": str(comparison_id)},
+            )
+            raise
         logger.exception(
             "comparison failed with an internal error",
             extra={"comparison_id": str(comparison_id)},
@@ -123,7 +140,13 @@ def run_comparison(
                 "could not record the failure", extra={"comparison_id": str(comparison_id)}
             )
         raise
-    return "succeeded"
+    return RunOutcome("succeeded", deliveries)
+
+
+def _database_unavailable(exc: Exception) -> bool:
+    if isinstance(exc, OperationalError | InterfaceError):
+        return True
+    return isinstance(exc, DBAPIError) and exc.connection_invalidated
 
 
 def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
@@ -148,7 +171,7 @@ def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
 
 def _write_result(
     session: Session, comparison_id: uuid.UUID, result: ComparisonResult, duration_ms: float
-) -> None:
+) -> int:
     payload = result.to_dict()
     payload["algorithm_version"] = ALGORITHM_VERSION
     pooled = {
@@ -196,18 +219,24 @@ def _write_result(
             **pooled,
         )
     )
+    # In the same transaction as the status: the event cannot be lost.
+    return enqueue_comparison_deliveries(session=session, comparison_id=comparison_id)
 
 
 def _record_failure(
     session_factory: Callable[[], Session], comparison_id: uuid.UUID, code: str, message: str
-) -> None:
+) -> int:
+    """Mark the comparison failed; returns the webhook deliveries enqueued with it."""
     with session_factory() as session, session.begin():
-        session.execute(
+        changed = session.execute(
             update(_COMPARISONS)
             # Never undo a success a concurrent delivery of the same task recorded.
             .where(_COMPARISONS.c.id == comparison_id, _COMPARISONS.c.status != "succeeded")
             .values(status="failed", finished_at=utcnow(), error_code=code, error_message=message)
         )
+        if not changed.rowcount:  # type: ignore[attr-defined]
+            return 0
+        return enqueue_comparison_deliveries(session=session, comparison_id=comparison_id)
 
 
 @functools.cache

@@ -37,7 +37,7 @@ celery_app = make_celery(
 )
 celery_app.conf.update(
     worker_concurrency=settings.worker_concurrency,
-    include=["worker.comparisons"],
+    include=["worker.comparisons", "worker.webhooks", "worker.periodic"],
 )
 
 

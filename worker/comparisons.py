@@ -11,6 +11,7 @@ from services.errors import ComparisonNotFound
 from services.logs import log_context
 from services.queue import RUN_COMPARISON_TASK, announce_finished
 from worker.app import WorkerServices, celery_app, worker_services
+from worker.webhooks import publish_deliveries
 
 log = logging.getLogger("c3dsim.worker.comparisons")
 
@@ -27,7 +28,7 @@ def _run(comparison_id: str) -> str:
         services = worker_services()
         began = time.perf_counter()
         try:
-            status = run_comparison(
+            outcome = run_comparison(
                 session_factory=services.session_factory,
                 blobs=services.blobs,
                 comparison_id=parsed,
@@ -37,6 +38,12 @@ def _run(comparison_id: str) -> str:
             return "rejected"
         finally:
             _announce(services, parsed)
+        status = outcome.status
+        # Only when this run enqueued some: a task per comparison otherwise
+        # doubles the worker's load. Deliveries enqueued by a run that raised
+        # are sent by the periodic scan.
+        if outcome.deliveries:
+            _publish_deliveries()
         duration_ms = round((time.perf_counter() - began) * 1000.0, 2)
         log.info("comparison finished", extra={"status": status, "duration_ms": duration_ms})
         return status
@@ -48,6 +55,14 @@ def _announce(services: WorkerServices, comparison_id: uuid.UUID) -> None:
     except Exception as exc:
         # Only a wake-up call: waiting requests re-read the row on their own.
         log.warning("could not announce a finished comparison: %s", type(exc).__name__)
+
+
+def _publish_deliveries() -> None:
+    try:
+        publish_deliveries()
+    except Exception as exc:
+        # Only a hint: the deliveries are committed rows, the periodic scan sends them.
+        log.warning("could not publish webhook deliveries: %s", type(exc).__name__)
 
 
 # Registered by call, not as a decorator: Celery's decorator is untyped.

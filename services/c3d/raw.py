@@ -33,8 +33,8 @@ class RawC3D:
         if value is None:
             return None
         if isinstance(value, np.ndarray):
-            return [str(v) for v in value.ravel()]
-        return [v.rstrip() for v in value]
+            return [_text(str(v)) for v in value.ravel()]
+        return [_text(v).rstrip() for v in value]
 
     def numbers(self, group: str, name: str) -> np.ndarray | None:
         """A numeric parameter as a flat float64 array, or None if absent or not numeric."""
@@ -48,3 +48,17 @@ class RawC3D:
         if values is None or values.size == 0:
             return None
         return float(values[0])
+
+
+def _text(stored: str) -> str:
+    """``stored`` as text that JSON, UTF-8 and PostgreSQL all accept.
+
+    Bytes that are not UTF-8 reach Python as lone surrogates (ezc3d's strings
+    are decoded with ``surrogateescape``): they become U+FFFD. NUL characters,
+    which PostgreSQL text and JSONB refuse, are dropped.
+    """
+    try:
+        text = stored.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+    except UnicodeEncodeError:
+        text = stored.encode("utf-8", "replace").decode("utf-8")
+    return text.replace("\x00", "")

@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Callable
 
-from services.cli import compare, inspect, synth
+from services.cli import compare, inspect, keys, synth
 from services.cli.common import CommandError
 
 PROG = "c3dsim"
@@ -23,7 +23,7 @@ def _parser() -> argparse.ArgumentParser:
         prog=PROG, description="How similar are two recorded 3D movements? C3D in, indicators out."
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in (compare, inspect, synth):
+    for command in (compare, inspect, synth, keys):
         command.add_parser(commands)
     return parser
 

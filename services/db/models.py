@@ -107,8 +107,13 @@ class ComparisonRow(Base):
 
     id: Mapped[uuid.UUID] = _id()
     tenant_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("tenants.id"))
-    reference_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("recordings.id"), index=True)
-    candidate_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("recordings.id"), index=True)
+    # NULL once the recording is deleted: the comparison keeps its numbers.
+    reference_id: Mapped[uuid.UUID | None] = mapped_column(
+        ForeignKey("recordings.id", ondelete="SET NULL"), index=True
+    )
+    candidate_id: Mapped[uuid.UUID | None] = mapped_column(
+        ForeignKey("recordings.id", ondelete="SET NULL"), index=True
+    )
     options: Mapped[dict[str, Any]]
     options_schema_version: Mapped[int]
     status: Mapped[str] = mapped_column(default="queued", server_default="queued")
@@ -119,6 +124,7 @@ class ComparisonRow(Base):
     created_at: Mapped[datetime] = _created_at()
     started_at: Mapped[datetime | None]
     finished_at: Mapped[datetime | None]
+    requeued_at: Mapped[datetime | None]  # when the sweeper last published it again
     algorithm_version: Mapped[str | None]
     pearson: Mapped[float | None]
     mse: Mapped[float | None]  # mm²
@@ -167,3 +173,9 @@ class ComparisonMarkerRow(Base):
     rmse: Mapped[float | None]
     frames: Mapped[int]
     per_axis: Mapped[dict[str, Any]]  # {"x": {"pearson": r, "mse": mse}, "y": ..., "z": ...}
+
+
+# The tables of other features, so that Base.metadata is complete wherever models is imported.
+import services.db.models_idempotency  # noqa: E402
+import services.db.models_keys  # noqa: E402
+import services.db.models_webhooks  # noqa: E402, F401

@@ -82,6 +82,31 @@ def wait_ready(url: str, processes: list[subprocess.Popen[bytes]], timeout_s: fl
     raise RuntimeError(f"the API did not become ready at {url} within {timeout_s:g} s")
 
 
+def _bootstrap_key(database_url: str) -> str | None:
+    """A key for the default tenant if the database has no active key (a first start)."""
+    from services.db.session import make_engine, make_session_factory
+    from services.keys import bootstrap_key
+
+    engine = make_engine(database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            key = bootstrap_key(session=session)
+            session.commit()
+            return key
+    finally:
+        engine.dispose()
+
+
+def _key_banner(url: str, key: str | None) -> str:
+    if key is None:
+        return "  API key   `c3dsim keys create --tenant NAME` makes one\n"
+    # Shown this once: the database keeps only its hash.
+    return (
+        f"  API key   {key}  (tenant 'default'; made now, shown only this once)\n"
+        f"            curl -H 'Authorization: Bearer {key}' {url}/v1/recordings\n"
+    )
+
+
 class _Stop(Exception):
     pass
 
@@ -114,6 +139,7 @@ def main() -> int:
             from services.db.migrate import upgrade
 
             upgrade(database_url)
+            first_key = _bootstrap_key(database_url)
             env = _environment(settings, database_url, redis_url)
             processes: list[subprocess.Popen[bytes]] = []
             names = {}
@@ -134,6 +160,7 @@ def main() -> int:
                 f"  data      {settings.data_dir.resolve()}\n"
                 f"  database  {database}\n"
                 f"  queue     {queue}\n"
+                f"{_key_banner(url, first_key)}"
                 "Ctrl-C stops everything.\n",
                 flush=True,
             )

@@ -103,6 +103,16 @@ class LocalBlobStore:
     def delete(self, key: str) -> None:
         self.path(key).unlink(missing_ok=True)
 
+    def iter_blobs(self) -> Iterator[tuple[str, float]]:
+        """Every stored key with its modification time (epoch seconds); temp files excluded."""
+        if not self.root.is_dir():
+            return
+        for path in self.root.rglob("*"):
+            key = path.relative_to(self.root).as_posix()
+            if path.is_file() and all(_SEGMENT.fullmatch(part) for part in key.split("/")):
+                with contextlib.suppress(FileNotFoundError):  # deleted meanwhile
+                    yield key, path.stat().st_mtime
+
     @contextlib.contextmanager
     def _writing(self, key: str) -> Iterator[BinaryIO]:
         target = self.path(key)

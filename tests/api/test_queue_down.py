@@ -17,6 +17,7 @@ from api.app import create_app
 from services.db.migrate import upgrade
 from services.settings import Settings
 from services.stack.servers import start_postgres
+from tests.e2e.client import bearer, make_key
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,7 +31,10 @@ def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
         settings = Settings(
             database_url=postgres.url, redis_url="redis://127.0.0.1:1/0", data_dir=base / "data"
         )
-        with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+        key = make_key(postgres.url)
+        with TestClient(
+            create_app(settings), raise_server_exceptions=False, headers=bearer(key)
+        ) as client:
             yield client
     finally:
         postgres.stop()

@@ -23,7 +23,9 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
         redis_url="redis://127.0.0.1:1/0",
         data_dir=tmp_path,
     )
-    with TestClient(create_app(settings), raise_server_exceptions=False) as client:
+    # A key to look up: without one the answer would be 401 before any database.
+    key = {"Authorization": "Bearer c3d_" + "k" * 43}
+    with TestClient(create_app(settings), raise_server_exceptions=False, headers=key) as client:
         yield client
 
 

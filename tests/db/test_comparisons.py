@@ -81,7 +81,10 @@ def _create(
 def _run(
     session_factory: sessionmaker[Session], blobs: LocalBlobStore, comparison: ComparisonRow
 ) -> str:
-    return run_comparison(session_factory=session_factory, blobs=blobs, comparison_id=comparison.id)
+    outcome = run_comparison(
+        session_factory=session_factory, blobs=blobs, comparison_id=comparison.id
+    )
+    return outcome.status
 
 
 def _results(session: Session, comparison: ComparisonRow) -> list[ComparisonResultRow]:

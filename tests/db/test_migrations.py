@@ -19,7 +19,9 @@ from services.db.session import make_engine
 from services.stack.servers import PostgresHandle
 from tests.conftest import REPO
 
-TABLES = {"tenants", "recordings", "comparisons", "comparison_results", "comparison_markers"}
+CORE_TABLES = {"tenants", "recordings", "comparisons", "comparison_results", "comparison_markers"}
+# Every table of every feature's models (services.db.models imports them all).
+TABLES = set(Base.metadata.tables)
 
 
 @pytest.fixture
@@ -41,6 +43,7 @@ def _tables(engine: Engine) -> set[str]:
 
 
 def test_upgrade_builds_every_table_and_the_default_tenant(empty_database: str) -> None:
+    assert CORE_TABLES | {"api_keys"} <= TABLES
     upgrade(empty_database)
     engine = make_engine(empty_database)
     try:

@@ -8,7 +8,36 @@ from typing import Any
 
 import httpx
 
+from services.db.models import DEFAULT_TENANT_ID
+from services.db.session import make_engine, make_session_factory
+from services.keys import add_key, create_key
+
 PROBLEM = "application/problem+json"
+DEFAULT_TENANT = "default"
+
+
+def make_key(database_url: str, tenant: str = DEFAULT_TENANT, *, name: str = "tests") -> str:
+    """A new API key for the tenant (created if new), made as `c3dsim keys create` makes it."""
+    engine = make_engine(database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            if tenant == DEFAULT_TENANT:
+                _, key = add_key(session=session, tenant_id=DEFAULT_TENANT_ID, name=name)
+            else:
+                _, key = create_key(session=session, tenant_name=tenant, name=name)
+            session.commit()
+            return key
+    finally:
+        engine.dispose()
+
+
+def bearer(key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
+
+
+def keyed_client(url: str, key: str, *, timeout_s: float = 60.0) -> httpx.Client:
+    """An HTTP client that sends ``key`` with every request."""
+    return httpx.Client(base_url=url, timeout=timeout_s, headers=bearer(key))
 
 
 def upload(api: httpx.Client, path: Path, *, data: dict[str, Any] | None = None) -> httpx.Response:

@@ -14,23 +14,55 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.e2e.client import upload
+from tests.e2e.client import keyed_client, make_key, upload
 from tests.e2e.stack import Stack, running_stack
 
 UPLOAD_LIMIT_BYTES = 8 * 2**20
+PARSE_TIMEOUT_S = 3.0
 SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
+OTHER_TENANT = "lab-b"
 
 
 @pytest.fixture(scope="session")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     with running_stack(
-        tmp_path_factory.mktemp("stack"), upload_limit_bytes=UPLOAD_LIMIT_BYTES
+        tmp_path_factory.mktemp("stack"),
+        upload_limit_bytes=UPLOAD_LIMIT_BYTES,
+        # A reader that hangs is stopped after this, then tried once more and the
+        # fallback reader takes over: a hostile file is answered within 10 s.
+        env={"C3DSIM_PARSE_TIMEOUT_S": str(PARSE_TIMEOUT_S)},
     ) as running:
         yield running
 
 
 @pytest.fixture(scope="session")
-def api(stack: Stack) -> Iterator[httpx.Client]:
+def api_key(stack: Stack) -> str:
+    """A key of the default tenant."""
+    return make_key(stack.database_url)
+
+
+@pytest.fixture(scope="session")
+def api(stack: Stack, api_key: str) -> Iterator[httpx.Client]:
+    """A client of the default tenant (its key on every request)."""
+    with keyed_client(stack.url, api_key) as client:
+        yield client
+
+
+@pytest.fixture(scope="session")
+def other_tenant_key(stack: Stack) -> str:
+    return make_key(stack.database_url, OTHER_TENANT)
+
+
+@pytest.fixture(scope="session")
+def other_tenant_api(stack: Stack, other_tenant_key: str) -> Iterator[httpx.Client]:
+    """A client of another tenant, who must see nothing of the default tenant's."""
+    with keyed_client(stack.url, other_tenant_key) as client:
+        yield client
+
+
+@pytest.fixture(scope="session")
+def anonymous_api(stack: Stack) -> Iterator[httpx.Client]:
+    """A client without a key."""
     with httpx.Client(base_url=stack.url, timeout=60.0) as client:
         yield client
 

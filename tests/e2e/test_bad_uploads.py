@@ -113,7 +113,9 @@ def test_an_upload_over_the_limit_answers_413_while_streaming(api: httpx.Client)
 
 
 @pytest.mark.usefixtures("nothing_stored")
-def test_an_upload_declared_over_the_limit_is_refused_before_its_body(stack: Stack) -> None:
+def test_an_upload_declared_over_the_limit_is_refused_before_its_body(
+    stack: Stack, api_key: str
+) -> None:
     # What curl does for a large file: send the headers, wait for 100 Continue.
     address = stack.url.removeprefix("http://")
     host, port = address.split(":")
@@ -121,6 +123,7 @@ def test_an_upload_declared_over_the_limit_is_refused_before_its_body(stack: Sta
     head = (
         "POST /v1/recordings HTTP/1.1\r\n"
         f"Host: {address}\r\n"
+        f"Authorization: Bearer {api_key}\r\n"
         "Content-Type: multipart/form-data; boundary=b\r\n"
         f"Content-Length: {declared}\r\n"
         "Expect: 100-continue\r\n\r\n"
