@@ -18,6 +18,7 @@ from api.problems import MEDIA_TYPE
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
 from services.webhooks import (
     AllowList,
+    callback_secret,
     create_endpoint,
     delete_endpoint,
     get_endpoint,
@@ -135,6 +136,18 @@ def register_webhook(
     )
     session.commit()
     return WebhookWithSecret.with_secret(row)
+
+
+class CallbackSecret(BaseModel):
+    secret: str
+
+
+@router.get("/callback-secret")
+def read_callback_secret(session: SessionDep, tenant_id: TenantDep) -> CallbackSecret:
+    """The secret that signs deliveries to comparisons' `callback_url` (made on first use)."""
+    secret = callback_secret(session=session, tenant_id=tenant_id)
+    session.commit()
+    return CallbackSecret(secret=secret)
 
 
 @router.get("")

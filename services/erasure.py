@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 from sqlalchemy.sql import ColumnElement
 
 from services.db.models import ComparisonRow, RecordingRow, utcnow
+from services.db.models_idempotency import IdempotencyKeyRow
 from services.storage.blobs import BlobStore, original_key
 
 RECORDING_DELETED: Final = "recording_deleted"
@@ -78,6 +79,14 @@ def erase_subject(*, session: Session, tenant_id: uuid.UUID, subject: str) -> Er
     for row in others:
         row.tags = [tag for tag in row.tags if tag != subject]
         row.meta = {k: _without(v, subject) for k, v in row.meta.items() if v != subject}
+    # Stored answers kept for Idempotency-Key replays echo the uploaded
+    # recording, subject included: forget those that mention the name.
+    session.execute(
+        delete(IdempotencyKeyRow).where(
+            IdempotencyKeyRow.tenant_id == tenant_id,
+            cast(IdempotencyKeyRow.response_body, Text).contains(subject, autoescape=True),
+        )
+    )
     session.flush()
     return erased
 

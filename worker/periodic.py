@@ -33,9 +33,11 @@ from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
 from services.db.session import make_engine, make_session_factory
+from services.erasure import collect_orphans
 from services.idempotency import purge_expired
 from services.queue import make_celery, publish_comparison
 from services.settings import Settings
+from services.storage.blobs import LocalBlobStore
 from services.sweeper import SweepLimits, sweep_comparisons
 from worker.app import settings
 
@@ -46,6 +48,7 @@ log = logging.getLogger("c3dsim.worker.periodic")
 RUNNING_GRACE_S: Final = 10.0
 _MAX_IDLE_S: Final = 1.0
 _PURGE_INTERVAL_S: Final = 600.0
+_ORPHANS_INTERVAL_S: Final = 3600.0  # blobs an upload or a deletion left behind
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,6 +167,14 @@ def _purge_idempotency_keys(services: PeriodicServices) -> None:
     purge_expired(session_factory=services.session_factory)
 
 
+def _collect_orphan_blobs(services: PeriodicServices) -> None:
+    blobs = LocalBlobStore(services.settings.data_dir / "blobs")
+    with services.session_factory() as session:
+        gone = collect_orphans(blobs, session)
+    if gone:
+        log.info("orphan blobs collected", extra={"count": len(gone)})
+
+
 def _shutdown(**_: Any) -> None:
     global _thread
     _stop.set()
@@ -191,6 +202,7 @@ def sweep(services: PeriodicServices) -> None:
 
 register("comparisons.sweep", settings.sweep_interval_s, sweep)
 register("idempotency.purge", _PURGE_INTERVAL_S, _purge_idempotency_keys)
+register("blobs.collect_orphans", _ORPHANS_INTERVAL_S, _collect_orphan_blobs)
 os.register_at_fork(after_in_child=_forget_in_child)
 worker_ready.connect(_start)
 worker_shutdown.connect(_shutdown)

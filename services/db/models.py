@@ -51,6 +51,9 @@ class TenantRow(Base):
     id: Mapped[uuid.UUID] = _id()
     name: Mapped[str] = mapped_column(unique=True)
     created_at: Mapped[datetime] = _created_at()
+    # Signs deliveries to comparisons' callback_url (registered endpoints have
+    # their own); made on first use.
+    callback_secret: Mapped[str | None] = mapped_column(default=None)
 
 
 class RecordingRow(Base):

@@ -34,7 +34,7 @@ from sqlalchemy.orm import Session
 from services.db.models import utcnow
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
 from services.settings import Settings
-from services.webhooks.endpoints import signing_secrets
+from services.webhooks.endpoints import callback_secret, signing_secrets
 from services.webhooks.signing import signed_headers
 from services.webhooks.ssrf import (
     AllowList,
@@ -164,6 +164,8 @@ def _claim(
                     )
                     continue
                 secrets = signing_secrets(endpoint, now)
+            else:
+                secrets = [callback_secret(session=session, tenant_id=row.tenant_id)]
             row.attempts += 1
             row.next_attempt_at = now + timedelta(seconds=policy.timeout_s) + _LEASE_MARGIN
             return _Claimed(

@@ -7,10 +7,10 @@ from collections.abc import Sequence
 from datetime import datetime, timedelta
 from typing import Final
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from services.db.models import utcnow
+from services.db.models import TenantRow, utcnow
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
 from services.errors import DomainError
 from services.webhooks.signing import new_secret
@@ -103,6 +103,21 @@ def rotate_secret(
     row.secret = new_secret()
     session.flush()
     return row
+
+
+def callback_secret(*, session: Session, tenant_id: uuid.UUID) -> str:
+    """The tenant's secret for callback_url deliveries, made on first use (no commit)."""
+    # One UPDATE that only fills an empty column: two concurrent first uses
+    # cannot end with different secrets.
+    session.execute(
+        update(TenantRow)
+        .where(TenantRow.id == tenant_id, TenantRow.callback_secret.is_(None))
+        .values(callback_secret=new_secret())
+    )
+    secret = session.scalar(select(TenantRow.callback_secret).where(TenantRow.id == tenant_id))
+    if secret is None:
+        raise LookupError(f"no tenant {tenant_id}")
+    return secret
 
 
 def signing_secrets(row: WebhookEndpointRow, now: datetime) -> list[str]:

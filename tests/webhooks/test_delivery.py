@@ -19,10 +19,17 @@ from standardwebhooks.webhooks import WebhookVerificationError
 
 from services.db.models import DEFAULT_TENANT_ID, utcnow
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
-from services.webhooks import AllowList, DeliveryPolicy, create_endpoint, deliver_due, rotate_secret
+from services.webhooks import (
+    AllowList,
+    DeliveryPolicy,
+    callback_secret,
+    create_endpoint,
+    deliver_due,
+    rotate_secret,
+)
 from services.webhooks.delivery import _retry_after_s
 from services.webhooks.events import enqueue_event
-from services.webhooks.signing import signed_headers
+from services.webhooks.signing import new_secret, signed_headers
 from tests.webhooks.receiver import Receiver, receiving
 
 pytestmark = pytest.mark.timeout(60)
@@ -294,6 +301,13 @@ def test_a_comparison_callback_url_gets_its_own_delivery(
         assert deliver_due(session_factory=session_factory, policy=_policy()) == 2
     assert len(hooks.requests) == len(callback.requests) == 1
     assert {d.endpoint_id is None for d in _deliveries(session_factory)} == {True, False}
+    # The callback is signed with the tenant's callback secret.
+    with session_factory() as session, session.begin():
+        secret = callback_secret(session=session, tenant_id=DEFAULT_TENANT_ID)
+    received = callback.requests[0]
+    Webhook(secret).verify(received.body, received.headers)
+    with pytest.raises(WebhookVerificationError):
+        Webhook(new_secret()).verify(received.body, received.headers)
 
 
 def _count(receiver: Receiver) -> int:
