@@ -8,6 +8,7 @@ x-c3dsim: &c3dsim
     DATABASE_URL: postgresql://c3dsim:c3dsim@postgres:5432/c3dsim
     REDIS_URL: redis://redis:6379/0
     C3DSIM_DATA_DIR: /data
+    C3DSIM_PUBLIC_URL: http://localhost:8000
     C3DSIM_UPLOAD_LIMIT_BYTES: "268435456"
     C3DSIM_WORKER_CONCURRENCY: "2"
     C3DSIM_TASK_TIME_LIMIT_S: "300"

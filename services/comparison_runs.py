@@ -84,7 +84,11 @@ class _Claim:
 
 
 def run_comparison(
-    *, session_factory: Callable[[], Session], blobs: BlobStore, comparison_id: uuid.UUID
+    *,
+    session_factory: Callable[[], Session],
+    blobs: BlobStore,
+    comparison_id: uuid.UUID,
+    public_url: str | None = None,
 ) -> RunOutcome:
     """Run the comparison; the outcome holds its final status (``succeeded`` or ``failed``).
 
@@ -110,10 +114,11 @@ def run_comparison(
         result = compare(reference, candidate)
         duration_ms = (time.perf_counter() - started) * 1000.0
         with session_factory() as session, session.begin():
-            deliveries = _write_result(session, comparison_id, result, duration_ms)
+            deliveries = _write_result(session, comparison_id, result, duration_ms, public_url)
     except NothingToCompare as exc:
         return RunOutcome(
-            "failed", _record_failure(session_factory, comparison_id, exc.code, exc.message)
+            "failed",
+            _record_failure(session_factory, comparison_id, exc.code, exc.message, public_url),
         )
     except Exception as exc:
         if _database_unavailable(exc):
@@ -134,6 +139,7 @@ def run_comparison(
                 comparison_id,
                 INTERNAL_ERROR,
                 "An internal error stopped this comparison; it has been logged.",
+                public_url,
             )
         except Exception:
             logger.exception(
@@ -170,7 +176,11 @@ def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
 
 
 def _write_result(
-    session: Session, comparison_id: uuid.UUID, result: ComparisonResult, duration_ms: float
+    session: Session,
+    comparison_id: uuid.UUID,
+    result: ComparisonResult,
+    duration_ms: float,
+    public_url: str | None,
 ) -> int:
     payload = result.to_dict()
     payload["algorithm_version"] = ALGORITHM_VERSION
@@ -220,11 +230,17 @@ def _write_result(
         )
     )
     # In the same transaction as the status: the event cannot be lost.
-    return enqueue_comparison_deliveries(session=session, comparison_id=comparison_id)
+    return enqueue_comparison_deliveries(
+        session=session, comparison_id=comparison_id, public_url=public_url
+    )
 
 
 def _record_failure(
-    session_factory: Callable[[], Session], comparison_id: uuid.UUID, code: str, message: str
+    session_factory: Callable[[], Session],
+    comparison_id: uuid.UUID,
+    code: str,
+    message: str,
+    public_url: str | None = None,
 ) -> int:
     """Mark the comparison failed; returns the webhook deliveries enqueued with it."""
     with session_factory() as session, session.begin():
@@ -236,7 +252,9 @@ def _record_failure(
         )
         if not changed.rowcount:  # type: ignore[attr-defined]
             return 0
-        return enqueue_comparison_deliveries(session=session, comparison_id=comparison_id)
+        return enqueue_comparison_deliveries(
+            session=session, comparison_id=comparison_id, public_url=public_url
+        )
 
 
 @functools.cache

@@ -31,6 +31,8 @@ class Settings(BaseSettings):
         default=3600, gt=0, validation_alias="C3DSIM_VISIBILITY_TIMEOUT_S"
     )
     log_level: str = Field(default="INFO", validation_alias="C3DSIM_LOG_LEVEL")
+    # The API's address as clients see it, for absolute URLs in webhook payloads.
+    public_url: str | None = Field(default=None, validation_alias="C3DSIM_PUBLIC_URL")
 
     # Fault tolerance: the sweeper re-publishes comparisons stuck in `queued`
     # and recovers `running` ones whose worker died; `max_attempts` ends a job

@@ -10,7 +10,7 @@ from services.comparisons import run_comparison
 from services.errors import ComparisonNotFound
 from services.logs import log_context
 from services.queue import RUN_COMPARISON_TASK, announce_finished
-from worker.app import WorkerServices, celery_app, worker_services
+from worker.app import WorkerServices, celery_app, settings, worker_services
 from worker.webhooks import publish_deliveries
 
 log = logging.getLogger("c3dsim.worker.comparisons")
@@ -32,6 +32,7 @@ def _run(comparison_id: str) -> str:
                 session_factory=services.session_factory,
                 blobs=services.blobs,
                 comparison_id=parsed,
+                public_url=settings.public_url,
             )
         except ComparisonNotFound:
             log.error("task message for a comparison that does not exist")

@@ -18,12 +18,15 @@ from services.db.models import ComparisonRow, utcnow
 from services.db.models_webhooks import WebhookDeliveryRow, WebhookEndpointRow
 
 
-def result_path(comparison_id: uuid.UUID) -> str:
-    # Relative: the service has no setting for its public base URL yet.
-    return f"/v1/comparisons/{comparison_id}"
+def result_url(comparison_id: uuid.UUID, public_url: str | None = None) -> str:
+    """Where the full result is: absolute under ``public_url`` (C3DSIM_PUBLIC_URL), else a path."""
+    path = f"/v1/comparisons/{comparison_id}"
+    return public_url.rstrip("/") + path if public_url else path
 
 
-def comparison_event(row: ComparisonRow, *, now: datetime) -> tuple[str, dict[str, Any]]:
+def comparison_event(
+    row: ComparisonRow, *, now: datetime, public_url: str | None = None
+) -> tuple[str, dict[str, Any]]:
     event_type = f"comparison.{row.status}"
     error = (
         None if row.error_code is None else {"code": row.error_code, "message": row.error_message}
@@ -36,7 +39,7 @@ def comparison_event(row: ComparisonRow, *, now: datetime) -> tuple[str, dict[st
             "status": row.status,
             "indicators": {"pearson": row.pearson, "mse": row.mse, "rmse": row.rmse},
             "error": error,
-            "url": result_path(row.id),
+            "url": result_url(row.id, public_url),
         },
     }
     return event_type, payload
@@ -81,13 +84,15 @@ def enqueue_event(
     return len(targets)
 
 
-def enqueue_comparison_deliveries(*, session: Session, comparison_id: uuid.UUID) -> int:
+def enqueue_comparison_deliveries(
+    *, session: Session, comparison_id: uuid.UUID, public_url: str | None = None
+) -> int:
     """The deliveries of a comparison's final status; call in the transaction that set it."""
     session.flush()
     row = session.get(ComparisonRow, comparison_id, populate_existing=True)
     if row is None or row.status not in ("succeeded", "failed"):
         return 0
-    event_type, payload = comparison_event(row, now=utcnow())
+    event_type, payload = comparison_event(row, now=utcnow(), public_url=public_url)
     return enqueue_event(
         session=session,
         tenant_id=row.tenant_id,
