@@ -16,8 +16,6 @@ import httpx
 import psycopg
 import pytest
 
-# A migrated PostgreSQL whose every test rolls back, for test_sweeper (fixtures).
-from tests.db.conftest import connection, engine, postgres, session, session_factory  # noqa: F401
 from tests.e2e.client import DEFAULT_TENANT, keyed_client, make_key, upload
 from tests.e2e.stack import Stack, running_stack
 

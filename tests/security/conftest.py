@@ -1,10 +1,3 @@
-"""A real, migrated PostgreSQL per run; each test rolls back (the fixtures of tests/db)."""
+"""The database tests' blob store fixture; the database itself is in tests/conftest.py."""
 
-from tests.db.conftest import (  # noqa: F401  (fixtures)
-    blobs,
-    connection,
-    engine,
-    postgres,
-    session,
-    session_factory,
-)
+from tests.db.conftest import blobs  # noqa: F401  (a fixture)
