@@ -1,7 +1,7 @@
 """Webhook endpoints, deliveries (the retry schedule) and attempts.
 
 Revision ID: 0003
-Revises: 0001
+Revises: 0002
 Created: 2026-12-13
 """
 

@@ -1,7 +1,7 @@
 """Idempotency keys; comparisons remember when the sweeper last re-published them.
 
 Revision ID: 0004
-Revises: 0001
+Revises: 0003
 Created: 2026-12-13
 """
 
