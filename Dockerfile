@@ -16,6 +16,10 @@ COPY pyproject.toml alembic.ini ./
 COPY services ./services
 COPY api ./api
 COPY worker ./worker
+COPY broker ./broker
+COPY cli ./cli
+COPY client ./client
+COPY devstack ./devstack
 COPY migrations ./migrations
 RUN pip install --no-deps . \
     && useradd --create-home --uid 10001 c3dsim \

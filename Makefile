@@ -16,15 +16,16 @@ $(BIN)/.installed: pyproject.toml requirements.lock
 ## The service: embedded PostgreSQL and Redis unless DATABASE_URL/REDIS_URL are set,
 ## migrations, the API on http://127.0.0.1:$${PORT:-8000} and a worker. Ctrl-C stops all.
 run: $(BIN)/.installed
-	$(BIN)/python -m services.stack.run
+	$(BIN)/python -m devstack.run
 
 ## The whole suite: lint, types, then every test (what .ci/run calls).
 test: lint unit
 
 lint: $(BIN)/.installed
-	$(BIN)/ruff check services api worker migrations tests benchmarks
-	$(BIN)/ruff format --check services api worker migrations tests benchmarks
+	$(BIN)/ruff check services api worker broker cli client devstack migrations tests benchmarks
+	$(BIN)/ruff format --check services api worker broker cli client devstack migrations tests benchmarks
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 unit: $(BIN)/.installed $(CHROMIUM)
 	$(BIN)/python -m pytest

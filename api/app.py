@@ -26,8 +26,8 @@ from api.completions import Completions
 from api.deps import AppServices
 from api.middleware import RequestContextMiddleware
 from api.sandboxes import SandboxPool
+from broker.queue import make_celery
 from services.db.session import make_engine, make_session_factory
-from services.queue import make_celery
 from services.settings import Settings, get_settings
 from services.storage import make_blob_store
 

@@ -16,6 +16,7 @@ from starlette.background import BackgroundTask
 from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
 from api.idempotency import IdempotencyDep
 from api.problems import MEDIA_TYPE, Problem
+from broker.queue import publish_batch_items
 from services.batches import (
     BatchCounts,
     BatchNotFound,
@@ -33,7 +34,6 @@ from services.batches import (
     list_batches,
 )
 from services.db.models_batches import BatchRow
-from services.queue import publish_batch_items
 
 log = logging.getLogger("c3dsim.api.batches")
 

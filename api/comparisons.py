@@ -24,6 +24,7 @@ from api.idempotency import IdempotencyDep
 from api.problems import MEDIA_TYPE, Problem, field_error
 from api.recordings import store_received
 from api.uploads import ReceivedForm, receive_form
+from broker.queue import publish_comparison
 from services.comparisons import (
     create_comparison,
     get_comparison,
@@ -33,7 +34,6 @@ from services.comparisons import (
 from services.db.models import ComparisonRow
 from services.errors import ComparisonNotFound
 from services.options import validate_options
-from services.queue import publish_comparison
 from services.recordings import RecordingMeta
 from services.webhooks import AllowList, UnsafeURL, check_url
 

@@ -19,7 +19,7 @@ from typing import Final
 
 import redis.asyncio
 
-from services.queue import FINISHED_CHANNEL
+from broker.queue import FINISHED_CHANNEL
 
 log = logging.getLogger("c3dsim.api.completions")
 

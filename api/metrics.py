@@ -12,7 +12,7 @@ Two kinds of series:
   is worth a graph. Several API processes keep separate counts: scrape each
   (one target per process or container) and sum in PromQL.
 * The service's, read from Redis and PostgreSQL at scrape time by
-  :class:`services.metrics.StoreCollector`: the same for every API process,
+  :class:`api.metrics_collector.StoreCollector`: the same for every API process,
   so aggregate them with ``max``, not ``sum``.
 
 With ``C3DSIM_METRICS_TOKEN`` set, a scrape must send
@@ -45,8 +45,8 @@ from redis.retry import Retry
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.deps import AppServices, ServicesDep
+from api.metrics_collector import StoreCollector
 from api.problems import Problem
-from services.metrics import StoreCollector
 
 PATH: Final = "/metrics"
 UNMATCHED: Final = "unmatched"

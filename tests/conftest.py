@@ -15,9 +15,9 @@ import pytest
 from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from devstack.servers import PostgresHandle, start_postgres
 from services.db.migrate import upgrade
 from services.db.session import make_engine
-from services.stack.servers import PostgresHandle, start_postgres
 
 REPO = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("C3DSIM_CORPUS", REPO.parent / "shared" / "c3d")).resolve()

@@ -12,8 +12,8 @@ import ezc3d
 import numpy as np
 import pytest
 
+from cli import main
 from services.c3d.write import write_c3d
-from services.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = 2143  # 10 strokes at 28 strokes/min, 100 Hz
@@ -103,7 +103,7 @@ def test_readable_compare_shows_units_and_a_row_per_marker(
 
 
 def test_an_undefined_indicator_reads_n_a_with_its_reason() -> None:
-    from services.cli.compare import render
+    from cli.compare import render
 
     axis = {"pearson": None, "mse": 0.0, "rmse": 0.0}
     result = {
@@ -203,7 +203,7 @@ def test_bad_usage_exits_with_2(argv: list[str], capsys: pytest.CaptureFixture[s
 
 def _c3dsim(*argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *argv],
+        [sys.executable, "-m", "cli", *argv],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -17,9 +17,9 @@ from celery.signals import setup_logging, worker_process_init, worker_process_sh
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from broker.queue import make_celery
 from services.db.session import make_engine, make_session_factory
 from services.logs import configure_logging
-from services.queue import make_celery
 from services.settings import Settings, get_settings
 from services.storage import BlobStore, make_blob_store
 

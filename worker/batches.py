@@ -1,7 +1,7 @@
 """Batch items on the ``batch`` queue: ``c3dsim.run_batch_item(item_id)``, and the batch sweep.
 
 The worker consumes ``interactive`` before ``batch`` (``queue_order_strategy``
-"priority" in ``services.queue``, ``--queues interactive,batch``), one message
+"priority" in ``broker.queue``, ``--queues interactive,batch``), one message
 per free process (prefetch 1): a batch of thousands waits behind every
 interactive comparison, and an interactive one waits at most for the batch
 items already running to end.
@@ -17,11 +17,11 @@ from collections.abc import Sequence
 
 import redis
 
+from broker.queue import BATCH_QUEUE, RUN_BATCH_ITEM_TASK, publish_batch_items
 from services.batch_runs import BatchItemNotFound, BatchSweepLimits, run_batch_item, sweep_batches
 from services.c3d import ReaderSandbox
 from services.c3d.sandbox import FALLBACK_TARGET
 from services.logs import log_context
-from services.queue import BATCH_QUEUE, RUN_BATCH_ITEM_TASK, publish_batch_items
 from worker.app import celery_app, settings, worker_services
 from worker.periodic import RUNNING_GRACE_S, PeriodicServices, register
 from worker.webhooks import publish_deliveries

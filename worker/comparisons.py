@@ -6,10 +6,10 @@ import logging
 import time
 import uuid
 
+from broker.queue import RUN_COMPARISON_TASK, announce_finished
 from services.comparisons import run_comparison
 from services.errors import ComparisonNotFound
 from services.logs import log_context
-from services.queue import RUN_COMPARISON_TASK, announce_finished
 from worker.app import WorkerServices, celery_app, settings, worker_services
 from worker.webhooks import publish_deliveries
 

@@ -32,10 +32,10 @@ from sqlalchemy import Engine, func, select
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
+from broker.queue import make_celery, publish_comparison
 from services.db.session import make_engine, make_session_factory
 from services.erasure import collect_orphans
 from services.idempotency import purge_expired
-from services.queue import make_celery, publish_comparison
 from services.settings import Settings
 from services.storage.factory import make_blob_store
 from services.sweeper import SweepLimits, sweep_comparisons

@@ -11,10 +11,10 @@ from __future__ import annotations
 import logging
 from typing import Final
 
-from services.queue import INTERACTIVE_QUEUE
-from services.webhooks import DeliveryPolicy, any_due, deliver_due
+from broker.queue import INTERACTIVE_QUEUE
 from worker.app import celery_app, settings, worker_services
 from worker.periodic import PeriodicServices, register
+from worker.webhook_delivery import DeliveryPolicy, any_due, deliver_due
 
 log = logging.getLogger("c3dsim.worker.webhooks")
 

@@ -1,11 +1,9 @@
 """Webhooks: endpoints a tenant registers, signed deliveries of events, and their retries.
 
 Modules: ``endpoints`` (the registry), ``events`` (deliveries enqueued with the
-status change that causes them), ``delivery`` (the worker's sending loop and
-retry schedule), ``signing`` (Standard Webhooks), ``ssrf`` (the URL guard).
+status change that causes them), ``signing`` (Standard Webhooks), ``ssrf`` (the URL guard).
 """
 
-from services.webhooks.delivery import DeliveryPolicy, any_due, deliver_due
 from services.webhooks.endpoints import (
     EVENT_TYPES,
     UnknownEventType,
@@ -24,16 +22,13 @@ from services.webhooks.ssrf import AllowList, UnsafeURL, check_url
 __all__ = [
     "EVENT_TYPES",
     "AllowList",
-    "DeliveryPolicy",
     "UnknownEventType",
     "UnsafeURL",
     "WebhookNotFound",
-    "any_due",
     "callback_secret",
     "check_url",
     "create_endpoint",
     "delete_endpoint",
-    "deliver_due",
     "enqueue_comparison_deliveries",
     "get_endpoint",
     "list_deliveries",

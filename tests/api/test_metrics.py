@@ -24,10 +24,7 @@ from sqlalchemy import Engine, text
 from sqlalchemy.exc import OperationalError
 
 from api.app import create_app
-from services.db.models import COMPARISON_STATUSES
-from services.db.session import make_engine
-from services.logs import ContextFilter, JsonFormatter
-from services.metrics import (
+from api.metrics_collector import (
     KNOWN_FAILURE_REASONS,
     SOURCES,
     ComparisonCounts,
@@ -38,8 +35,11 @@ from services.metrics import (
     queue_keys,
     read_comparison_counts,
 )
+from devstack.servers import PostgresHandle
+from services.db.models import COMPARISON_STATUSES
+from services.db.session import make_engine
+from services.logs import ContextFilter, JsonFormatter
 from services.settings import Settings
-from services.stack.servers import PostgresHandle
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from services.client import Backoff, C3DSimClient
+from client import Backoff, C3DSimClient
 from tests.conftest import CORPUS
 from tests.e2e.client import make_key
 from tests.e2e.stack import Stack, running_stack

@@ -1,4 +1,4 @@
-"""``services.client.C3DSimClient`` against the real stack, and against staged failures."""
+"""``client.C3DSimClient`` against the real stack, and against staged failures."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from services.client import (
+from client import (
     ApiError,
     C3DSimClient,
     Comparison,

@@ -20,9 +20,9 @@ from typing import Any
 
 import pytest
 
-from services.cli import main
-from services.client import C3DSimClient, Recording
-from services.client.pattern import PathPattern, PatternError
+from cli import main
+from client import C3DSimClient, Recording
+from client.pattern import PathPattern, PatternError
 from tests.client.conftest import CANDIDATE, FAST_BACKOFF, REFERENCE, c3d_files
 from tests.conftest import CORPUS, REPO
 from tests.e2e.stack import Stack
@@ -135,7 +135,7 @@ def test_an_ingest_killed_midway_and_run_again_loses_nothing(
     first_run: Run, stack: Stack, new_tenant_key: Callable[[str], str], tmp_path: Path
 ) -> None:
     key = new_tenant_key("ingest-killed")
-    command = [sys.executable, "-m", "services.cli", "ingest", str(CORPUS), "--jobs", "4"]
+    command = [sys.executable, "-m", "cli", "ingest", str(CORPUS), "--jobs", "4"]
     environment = {**os.environ, "C3DSIM_URL": stack.url, "C3DSIM_API_KEY": key}
     process = subprocess.Popen(
         command,
@@ -278,7 +278,7 @@ def test_ctrl_c_stops_the_ingest_with_a_summary_and_a_rerun_finishes_it(
     first_run: Run, stack: Stack, new_tenant_key: Callable[[str], str]
 ) -> None:
     key = new_tenant_key("ingest-ctrl-c")
-    command = [sys.executable, "-m", "services.cli", "ingest", str(CORPUS), "--json", "--quiet"]
+    command = [sys.executable, "-m", "cli", "ingest", str(CORPUS), "--json", "--quiet"]
     environment = {**os.environ, "C3DSIM_URL": stack.url, "C3DSIM_API_KEY": key}
     process = subprocess.Popen(
         command, cwd=REPO, env=environment, stdin=subprocess.DEVNULL,

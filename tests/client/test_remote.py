@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli import main
+from cli.remote import CSV_COLUMNS
+from client import C3DSimClient, Recording
 from services.c3d.write import write_c3d
-from services.cli import main
-from services.cli.remote import CSV_COLUMNS
-from services.client import C3DSimClient, Recording
 from tests.client.conftest import CANDIDATE, REFERENCE
 from tests.e2e.stack import Stack
 
@@ -127,7 +127,7 @@ def test_an_unknown_comparison_is_the_services_404(
 
 
 def test_an_undefined_value_is_an_empty_csv_cell() -> None:
-    from services.cli.remote import csv_rows
+    from cli.remote import csv_rows
 
     rows = csv_rows(
         {"per_marker": [{"label": "LASI", "pearson": None, "mse": 0.1, "rmse": math.sqrt(0.1),

@@ -12,11 +12,11 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import Engine, inspect, make_url, text
 
+from devstack.servers import PostgresHandle
 from services.db.base import Base
 from services.db.migrate import downgrade, upgrade
 from services.db.models import DEFAULT_TENANT_ID
 from services.db.session import make_engine
-from services.stack.servers import PostgresHandle
 from tests.conftest import REPO
 
 CORE_TABLES = {"tenants", "recordings", "comparisons", "comparison_results", "comparison_markers"}

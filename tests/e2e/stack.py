@@ -1,7 +1,7 @@
 """The whole service as real processes: PostgreSQL, Redis, uvicorn, a Celery worker.
 
 Used by the end-to-end tests and by ``benchmarks/bench_service.py``. The
-commands are the runner's own (``services.stack.run``), so what is tested is
+commands are the runner's own (``devstack.run``), so what is tested is
 what ``make run`` starts.
 """
 
@@ -16,16 +16,16 @@ from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.db.migrate import upgrade
-from services.queue import make_celery
-from services.stack.run import api_command, stop_process, wait_ready, worker_command
-from services.stack.servers import (
+from broker.queue import make_celery
+from devstack.run import api_command, stop_process, wait_ready, worker_command
+from devstack.servers import (
     PostgresHandle,
     RedisHandle,
     free_port,
     start_postgres,
     start_redis,
 )
+from services.db.migrate import upgrade
 
 REPO = Path(__file__).resolve().parents[2]
 _READY_TIMEOUT_S = 90.0

@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
+from api.metrics_collector import KNOWN_FAILURE_REASONS, SOURCES
+from broker.queue import INTERACTIVE_QUEUE, QUEUES, RUN_COMPARISON_TASK, make_celery
 from services.c3d.write import write_c3d
 from services.db.models import COMPARISON_STATUSES
-from services.metrics import KNOWN_FAILURE_REASONS, SOURCES
-from services.queue import INTERACTIVE_QUEUE, QUEUES, RUN_COMPARISON_TASK, make_celery
 from tests.e2e.client import bearer, compare_ids, upload, wait_for
 from tests.e2e.stack import Stack
 

@@ -170,7 +170,7 @@ def refused_soon(client: httpx.Client, headers: dict[str, str]) -> httpx.Respons
 
 def _cli(stack: Stack, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", "keys", *args],
+        [sys.executable, "-m", "cli", "keys", *args],
         cwd=REPO,
         env={**os.environ, "DATABASE_URL": stack.database_url},
         capture_output=True,

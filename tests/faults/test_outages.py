@@ -1,7 +1,7 @@
 """Must-show 2: Redis stopped, then PostgreSQL restarted, under a running API and worker.
 
 Redis down: the worker survives losing it mid-task (kombu would make it exit:
-``services.broker``); a comparison is still accepted (202) and stored as ``queued``;
+``broker.transport``); a comparison is still accepted (202) and stored as ``queued``;
 its message is lost, and once Redis is back (same port, same append-only
 file) the sweeper publishes it again. PostgreSQL down: requests answer 503
 problem+json, and once it is back everything works and every comparison

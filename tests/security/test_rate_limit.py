@@ -8,9 +8,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.app import create_app
+from devstack.servers import start_postgres, start_redis
 from services.db.migrate import upgrade
 from services.settings import Settings
-from services.stack.servers import start_postgres, start_redis
 from tests.e2e.client import bearer, make_key
 
 pytestmark = pytest.mark.timeout(120)

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
+from devstack.servers import free_port
 from services.settings import Settings
-from services.stack.servers import free_port
 from services.storage import (
     BlobStoreUnavailable,
     LocalBlobStore,

@@ -21,16 +21,14 @@ from services.db.models import DEFAULT_TENANT_ID, utcnow
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
 from services.webhooks import (
     AllowList,
-    DeliveryPolicy,
     callback_secret,
     create_endpoint,
-    deliver_due,
     rotate_secret,
 )
-from services.webhooks.delivery import _retry_after_s
 from services.webhooks.events import enqueue_event
 from services.webhooks.signing import new_secret, signed_headers
 from tests.webhooks.receiver import Receiver, receiving
+from worker.webhook_delivery import DeliveryPolicy, _retry_after_s, deliver_due
 
 pytestmark = pytest.mark.timeout(60)
 

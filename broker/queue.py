@@ -66,7 +66,7 @@ def make_celery(
     app = Celery(name, broker=broker_url, set_as_current=False)
     app.conf.update(
         # kombu's Redis transport, minus a crash on a lost connection (see there).
-        broker_transport="services.broker:Transport",
+        broker_transport="broker.transport:Transport",
         task_acks_late=True,
         task_reject_on_worker_lost=False,
         worker_prefetch_multiplier=1,

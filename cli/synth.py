@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cli.common import BadInput, UsageError
 from services.c3d.write import C3DWriteError
-from services.cli.common import BadInput, UsageError
 from services.synth import (
     InvalidPerturbation,
     Perturbation,

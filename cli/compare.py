@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from services.cli.common import BadInput, number, options_argument, print_json, table
+from cli.common import BadInput, number, options_argument, print_json, table
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -31,8 +31,8 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def run(args: argparse.Namespace) -> int:
     # Imported on use: the reader and the indicators are the slow imports, and
     # --help or synth need neither.
+    from cli.reading import read_recording
     from services.analysis.pipeline import analyse
-    from services.cli.reading import read_recording
     from services.errors import InvalidOptions
     from services.indicators import NothingToCompare
     from services.options import parse_options

@@ -31,9 +31,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
 
-from services.client.client import C3DSimClient
-from services.client.errors import ApiError, ClientError
-from services.client.pattern import PathPattern
+from client.client import C3DSimClient
+from client.errors import ApiError, ClientError
+from client.pattern import PathPattern
 
 Outcome = Literal["uploaded", "skipped", "rejected", "failed"]
 OUTCOMES: Final[tuple[Outcome, ...]] = ("uploaded", "skipped", "rejected", "failed")

@@ -1,6 +1,6 @@
 """``c3dsim ingest DIR``: store a folder of C3D files on the service, each once.
 
-See ``services.client.ingest`` for what happens to each file. Here: the
+See ``client.ingest`` for what happens to each file. Here: the
 arguments, the progress (a bar on a terminal, a line per file otherwise, both
 on stderr) and the summary (stdout; ``--json`` for scripts). Exit codes: 0 when
 every file was uploaded, skipped or rejected (a rejection is the service's
@@ -17,11 +17,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Final
 
-from services.cli.common import BadInput, UsageError, print_json
-from services.cli.remote import add_connection_arguments, connect, service_errors
+from cli.common import BadInput, UsageError, print_json
+from cli.remote import add_connection_arguments, connect, service_errors
 
 if TYPE_CHECKING:
-    from services.client.ingest import FileOutcome, IngestSummary
+    from client.ingest import FileOutcome, IngestSummary
 
 DEFAULT_JOBS: Final = 4
 _MAX_JOBS: Final = 64
@@ -66,8 +66,8 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.client.ingest import ingest
-    from services.client.pattern import PathPattern, PatternError
+    from client.ingest import ingest
+    from client.pattern import PathPattern, PatternError
 
     # Everything that can be refused is refused before the first request.
     if not args.root.is_dir():

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
-from services.cli.common import (
+from cli.common import (
     BadInput,
     CommandError,
     UsageError,
@@ -26,7 +26,7 @@ from services.cli.common import (
 )
 
 if TYPE_CHECKING:
-    from services.client import C3DSimClient, Comparison
+    from client import C3DSimClient, Comparison
 
 URL_ENV: Final = "C3DSIM_URL"
 KEY_ENV: Final = "C3DSIM_API_KEY"
@@ -60,7 +60,7 @@ def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
 
 def connect(args: argparse.Namespace) -> C3DSimClient:
     """A client for the service the arguments (or the environment) name."""
-    from services.client import C3DSimClient
+    from client import C3DSimClient
 
     url = args.url or os.environ.get(URL_ENV)
     key = args.key or os.environ.get(KEY_ENV)
@@ -78,7 +78,7 @@ def connect(args: argparse.Namespace) -> C3DSimClient:
 @contextmanager
 def service_errors() -> Iterator[None]:
     """The client's errors as one-line command errors."""
-    from services.client import ApiError, ClientError
+    from client import ApiError, ClientError
 
     try:
         yield
@@ -261,7 +261,7 @@ def write_csv(result: dict[str, Any]) -> None:
 
 def render_table(comparison: Comparison) -> list[str]:
     """The report ``c3dsim compare`` prints, headed by the comparison; recordings by id."""
-    from services.cli.compare import render
+    from cli.compare import render
 
     assert comparison.result is not None
     head = [f"comparison {comparison.id}: {comparison.status}"]

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from cli.common import number, print_json, table
 from services.c3d.recording import Recording
-from services.cli.common import number, print_json, table
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -58,7 +58,7 @@ def describe(recording: Recording) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.cli.reading import read_recording  # on use, like compare's
+    from cli.reading import read_recording  # on use, like compare's
 
     recording = read_recording(args.file)
     summary = describe(recording)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from cli.common import BadInput
 from services.c3d.errors import C3DError
 from services.c3d.recording import Recording
 from services.c3d.sandbox import read_c3d
-from services.cli.common import BadInput
 
 
 def read_recording(path: Path) -> Recording:

@@ -43,12 +43,12 @@ from prometheus_client.core import (
 from prometheus_client.registry import Collector
 from sqlalchemy import Connection, Engine, Table, func, select
 
-from services.broker import Channel
+from broker.queue import QUEUES
+from broker.transport import Channel
 from services.comparison_runs import INTERNAL_ERROR
 from services.db.models import COMPARISON_STATUSES, ComparisonResultRow, ComparisonRow
 from services.erasure import RECORDING_DELETED
 from services.indicators import NothingToCompare
-from services.queue import QUEUES
 from services.sweeper import TOO_MANY_ATTEMPTS
 
 log = logging.getLogger(__name__)

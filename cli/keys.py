@@ -11,7 +11,7 @@ from datetime import datetime
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from services.cli.common import BadInput, table
+from cli.common import BadInput, table
 from services.db.session import make_engine, make_session_factory
 from services.errors import DomainError
 from services.keys import create_key, list_keys, revoke_key

@@ -1,6 +1,6 @@
 """A typed Python client of the c3dsim service, for a lab's own scripts.
 
-from services.client import C3DSimClient
+from client import C3DSimClient
 
 with C3DSimClient("http://127.0.0.1:8000", api_key) as c3dsim:
     reference = c3dsim.upload_recording("anna/2026-12-01/trial01.c3d", {"subject": "anna"})
@@ -11,8 +11,8 @@ with C3DSimClient("http://127.0.0.1:8000", api_key) as c3dsim:
     print(result.indicators.pearson, [m.label for m in result.per_marker])
 """
 
-from services.client.client import C3DSimClient
-from services.client.errors import (
+from client.client import C3DSimClient
+from client.errors import (
     ApiError,
     ClientError,
     ComparisonFailed,
@@ -20,7 +20,7 @@ from services.client.errors import (
     TransportError,
     WaitTimeout,
 )
-from services.client.models import (
+from client.models import (
     AxisValues,
     Comparison,
     ComparisonError,
@@ -30,7 +30,7 @@ from services.client.models import (
     Recording,
     Upload,
 )
-from services.client.retry import Backoff
+from client.retry import Backoff
 
 __all__ = [
     "ApiError",

@@ -12,8 +12,8 @@ import os
 import sys
 from collections.abc import Callable
 
-from services.cli import compare, ingest, inspect, keys, remote, synth
-from services.cli.common import CommandError
+from cli import compare, ingest, inspect, keys, remote, synth
+from cli.common import CommandError
 
 PROG = "c3dsim"
 

@@ -11,7 +11,7 @@ the messages stay in Redis's unacknowledged set and come back after the
 visibility timeout, to a task that finds its comparison finished (or to the
 sweeper, ``services.sweeper``, well before that).
 
-Named by ``broker_transport`` (``services.broker:Transport``) in ``make_celery``.
+Named by ``broker_transport`` (``broker.transport:Transport``) in ``make_celery``.
 """
 
 from __future__ import annotations

@@ -19,10 +19,10 @@ from types import FrameType
 
 import httpx
 
+from broker.queue import QUEUES
+from devstack.servers import start_postgres, start_redis
 from services.logs import configure_logging
-from services.queue import QUEUES
 from services.settings import Settings, get_settings
-from services.stack.servers import start_postgres, start_redis
 
 log = logging.getLogger("c3dsim.run")
 
@@ -51,7 +51,7 @@ def api_command(port: int) -> list[str]:
 def worker_command(concurrency: int) -> list[str]:
     return [
         sys.executable, "-m", "celery", "-A", "worker.app:celery_app", "worker",
-        # Interactive first: the worker always takes from it before "batch" (services.queue).
+        # Interactive first: the worker always takes from it before "batch" (broker.queue).
         "--queues", ",".join(QUEUES), "--concurrency", str(concurrency),
         "--pool", "prefork", "--loglevel", "INFO", "--without-gossip", "--without-mingle",
     ]  # fmt: skip

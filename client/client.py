@@ -24,10 +24,10 @@ from typing import Any, Final, Self
 
 import httpx
 
-from services.client.errors import ApiError, ComparisonFailed, ComparisonNotFinished, WaitTimeout
-from services.client.errors import TransportError as ClientTransportError
-from services.client.models import Comparison, ComparisonResult, Recording, Upload
-from services.client.retry import RETRIED_TRANSPORT_ERRORS, Backoff
+from client.errors import ApiError, ComparisonFailed, ComparisonNotFinished, WaitTimeout
+from client.errors import TransportError as ClientTransportError
+from client.models import Comparison, ComparisonResult, Recording, Upload
+from client.retry import RETRIED_TRANSPORT_ERRORS, Backoff
 
 log = logging.getLogger("c3dsim.client")
 
