@@ -8,6 +8,7 @@ from pathlib import Path
 from cli.common import BadInput, UsageError
 from services.c3d.write import C3DWriteError
 from services.synth import (
+    DRIVE_FRACTION,
     InvalidPerturbation,
     Perturbation,
     SynthError,
@@ -68,6 +69,13 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="relative SD of each stroke's period and posture, up to 0.1 (0)",
     )
     parser.add_argument(
+        "--drive-fraction",
+        metavar="F",
+        type=float,
+        default=DRIVE_FRACTION,
+        help="the drive's share of each stroke, 0.2..0.6 (1/3: drive:recovery 1:2)",
+    )
+    parser.add_argument(
         "--perturb",
         type=_perturbation,
         action="append",
@@ -92,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
             noise_mm=args.noise,
             gap_fraction=args.gaps,
             variability=args.variability,
+            drive_fraction=args.drive_fraction,
             perturbations=args.perturb,
             seed=args.seed,
         )

@@ -11,8 +11,13 @@ from services.synth.perturb import (
     parse_perturbation,
 )
 from services.synth.rowing import SynthRecording, synth_rowing, write_synth
+from services.synth.stroke import DRIVE_ARMS, DRIVE_FRACTION, DRIVE_LEGS, DRIVE_TRUNK
 
 __all__ = [
+    "DRIVE_ARMS",
+    "DRIVE_FRACTION",
+    "DRIVE_LEGS",
+    "DRIVE_TRUNK",
     "MARKERS",
     "SEGMENTS",
     "Delay",

@@ -16,7 +16,7 @@ from services.synth.errors import InvalidSynthOptions
 from services.synth.gaps import occlusion_mask
 from services.synth.kinematics import pose
 from services.synth.perturb import Perturbation, arms_delay, displace, time_delay_s
-from services.synth.stroke import phases_at, plan_strokes
+from services.synth.stroke import DRIVE_FRACTION, DRIVE_FRACTION_RANGE, phases_at, plan_strokes
 
 CATCH_LABEL = "Catch"
 CATCH_CONTEXT = "General"
@@ -45,6 +45,7 @@ def _check(
     noise_mm: float,
     gap_fraction: float,
     variability: float,
+    drive_fraction: float,
 ) -> None:
     if strokes < 1:
         raise InvalidSynthOptions(f"at least one stroke is needed, got {strokes}")
@@ -61,6 +62,11 @@ def _check(
     # Past ~0.1 the catch and finish postures can cross and the chain would break.
     if not 0.0 <= variability <= 0.1:
         raise InvalidSynthOptions(f"variability must be within 0..0.1, got {variability}")
+    low, high = DRIVE_FRACTION_RANGE
+    if not (math.isfinite(drive_fraction) and low <= drive_fraction <= high):
+        raise InvalidSynthOptions(
+            f"the drive fraction must be within {low}..{high} of the stroke, got {drive_fraction}"
+        )
 
 
 def synth_rowing(
@@ -71,6 +77,7 @@ def synth_rowing(
     noise_mm: float = 0.0,
     gap_fraction: float = 0.0,
     variability: float = 0.0,
+    drive_fraction: float = DRIVE_FRACTION,
     perturbations: Sequence[Perturbation] = (),
     seed: int = 0,
     rower: Rower | None = None,
@@ -79,12 +86,14 @@ def synth_rowing(
 
     ``noise_mm`` is the SD of Gaussian noise added to every coordinate;
     ``gap_fraction`` of each marker's samples are missing, in contiguous runs;
-    ``variability`` is the relative SD of each stroke's period and posture.
+    ``variability`` is the relative SD of each stroke's period and posture;
+    ``drive_fraction`` is the drive's share of each stroke (drive:recovery =
+    f : 1 - f).
     Deterministic for a given ``seed``. The stroke plan, the noise and the gaps
     come from independent streams of the seed and perturbations consume none, so
     the same seed with and without a perturbation differs by the perturbation only.
     """
-    _check(strokes, rate_hz, stroke_rate_spm, noise_mm, gap_fraction, variability)
+    _check(strokes, rate_hz, stroke_rate_spm, noise_mm, gap_fraction, variability, drive_fraction)
     body = rower or Rower()
     chosen = tuple(perturbations)
     plan_rng, noise_rng, gap_rng = (
@@ -100,7 +109,13 @@ def synth_rowing(
     frames = round(plan.duration_s * rate_hz)
     delay_s = time_delay_s(chosen)
     t_s = np.arange(frames) / rate_hz - delay_s
-    phases = phases_at(t_s, plan=plan, rower=body, arms_delay=arms_delay(chosen))
+    phases = phases_at(
+        t_s,
+        plan=plan,
+        rower=body,
+        arms_delay=arms_delay(chosen),
+        drive_fraction=drive_fraction,
+    )
     positions, labels = pose(phases, body)
     positions = displace(positions, labels, chosen)
 

@@ -1,7 +1,8 @@
 """When each body part moves during a rowing stroke.
 
-A stroke starts at the catch. On the drive (a third of the stroke, the usual
-1:2 drive:recovery ratio at moderate rates) the legs push first, the trunk
+A stroke starts at the catch. On the drive (by default a third of the stroke,
+the usual 1:2 drive:recovery ratio at moderate rates; ``drive_fraction`` sets
+it, as the ratio rises with the stroke rate) the legs push first, the trunk
 swings back as the legs finish, and the arms pull last. The recovery undoes it
 in reverse: arms out, trunk forward, then the seat slides up to the next catch.
 Each part's progress runs 0 (catch) -> 1 (finish) -> 0, along a smootherstep so
@@ -17,6 +18,9 @@ import numpy as np
 from services.synth.body import Rower
 
 DRIVE_FRACTION = 1.0 / 3.0
+# Drive shares the model supports: outside them a phase would be too short for
+# the overlapping windows below to stay plausible.
+DRIVE_FRACTION_RANGE = (0.2, 0.6)
 
 # (start, end) of each part's movement, as fractions of the drive / recovery.
 DRIVE_LEGS = (0.0, 0.7)
@@ -96,19 +100,25 @@ def _smootherstep(x: np.ndarray, window: tuple[float, float]) -> np.ndarray:
 
 
 def phases_at(
-    t_s: np.ndarray, *, plan: StrokePlan, rower: Rower, arms_delay: float = 0.0
+    t_s: np.ndarray,
+    *,
+    plan: StrokePlan,
+    rower: Rower,
+    arms_delay: float = 0.0,
+    drive_fraction: float = DRIVE_FRACTION,
 ) -> Phases:
     """Progress of each body part at times ``t_s`` (s from the first catch).
 
     Before the first catch and after the last recovery the rower holds the catch.
     ``arms_delay`` moves the start of the arm pull later in the drive (negative:
     earlier, the "breaking the arms" fault), as a fraction of the drive.
+    ``drive_fraction`` is the drive's share of each stroke's period.
     """
     strokes = len(plan.starts_s)
     t = np.clip(t_s, 0.0, plan.duration_s)
     k = np.clip(np.searchsorted(plan.starts_s, t, side="right") - 1, 0, strokes - 1)
     period = plan.periods_s[k]
-    drive_s = DRIVE_FRACTION * period
+    drive_s = drive_fraction * period
     into = t - plan.starts_s[k]
     on_drive = into < drive_s
     u = np.where(on_drive, into / drive_s, 0.0)
