@@ -50,7 +50,13 @@ from typing import Any, Literal
 import numpy as np
 from scipy import signal
 
-from services.analysis.cycles import MAX_TRUSTED_GAP_S, NoCycles, cycles_from_marker
+from services.analysis.cycles import (
+    MAX_TRUSTED_GAP_S,
+    Cycle,
+    CycleDetection,
+    NoCycles,
+    cycles_from_marker,
+)
 from services.c3d.labels import match_keys, strip_prefix
 from services.c3d.recording import Recording
 from services.indicators.errors import NothingToCompare
@@ -536,6 +542,24 @@ def _catches(projection_mm: np.ndarray, label: str, rate_hz: float) -> list[tupl
     except NoCycles as error:
         raise RowingNotApplicable(f"no strokes on the handle: {error.message}") from error
     return [(c.start, c.end) for c in found.cycles]
+
+
+def stroke_cycles(metrics: RowingMetrics) -> CycleDetection:
+    """The strokes as cycles (catch to next catch), for the cycle-by-cycle comparison."""
+    return CycleDetection(
+        cycles=tuple(Cycle(s.catch_frame, s.next_catch_frame) for s in metrics.per_stroke),
+        source="marker",
+        detail={
+            "marker": metrics.handle,
+            "marker_chosen": "rowing",
+            "axis": list(metrics.drive_axis),
+            "axis_mode": "drive",
+            "catch_side": metrics.catch_side,
+            "boundaries": len(
+                {b for s in metrics.per_stroke for b in (s.catch_frame, s.next_catch_frame)}
+            ),
+        },
+    )
 
 
 def rowing_from_recording(recording: Recording, handle: str | None = None) -> RowingMetrics:

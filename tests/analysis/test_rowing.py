@@ -22,6 +22,7 @@ from services.analysis.rowing import (
     RowingNotApplicable,
     rowing_difference,
     rowing_from_recording,
+    stroke_cycles,
     stroke_metrics,
 )
 from services.c3d.load import load_recording
@@ -258,3 +259,17 @@ def test_the_result_form_is_json_ready() -> None:
     assert out["stroke_rate_spm"]["mean"] == metrics.stroke_rate_spm.mean
     assert set(out["sequence"]) == {"legs_pct", "trunk_pct", "arms_pct"}
     assert out["per_stroke"][0]["finish_frame"] == metrics.per_stroke[0].finish_frame
+
+
+def test_strokes_become_the_cycles_compared() -> None:
+    synth = synth_rowing(strokes=6, stroke_rate_spm=24.0)
+    metrics = _metrics(synth)
+    detection = stroke_cycles(metrics)
+    assert [(c.start, c.end) for c in detection.cycles] == [
+        (s.catch_frame, s.next_catch_frame) for s in metrics.per_stroke
+    ]
+    # Consecutive strokes share their catch, as cycles share their boundary.
+    for before, after in zip(detection.cycles, detection.cycles[1:], strict=False):
+        assert before.end == after.start
+    assert detection.detail["marker"] == "HANDLE"
+    assert detection.to_dict(synth.rate_hz)["count"] == metrics.strokes
