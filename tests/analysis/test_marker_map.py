@@ -8,6 +8,7 @@ truth is the renaming the test made, so every pair can be checked.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -261,3 +262,29 @@ def test_two_labels_naming_one_landmark_are_left_to_the_trajectories(
     pairs = {p.reference: p for p in mapping.pairs}
     assert pairs["R_HEEL"].by == "trajectory" and pairs["R_HEEL"].candidate == "RHEE"
     assert pairs["L_HEEL"].by == "trajectory" and pairs["L_HEEL"].candidate == "RCAL"
+
+
+def test_every_pair_of_the_five_walks_pairs_by_trajectory_without_a_confident_mistake(
+    corpus: Path, report: Callable[[str], None]
+) -> None:
+    walks = {
+        k: load_recording(corpus / SAMPLE_26 / f"Walking_Hybrid_1_{k}.c3d") for k in range(1, 6)
+    }
+    kept = correct = 0
+    for i, j in itertools.combinations(walks, 2):
+        reference, other = walks[i], walks[j]
+        order = np.random.default_rng(10 * i + j).permutation(other.markers)
+        labels = [f"P{k:02d}" for k in range(other.markers)]
+        truth = {labels[k]: other.labels[c] for k, c in enumerate(order)}
+        mapping = auto_map(
+            reference.positions_mm, reference.labels, other.positions_mm[:, order], labels
+        )
+        right, confident_wrong = _check(mapping, truth)
+        assert right >= 0.9 * reference.markers, (i, j)
+        assert confident_wrong == [], (i, j)
+        kept += len(mapping.pairs)
+        correct += right
+    report(
+        f"marker map, the 10 pairs of Walking_Hybrid_1_1..1_5, meaningless labels: "
+        f"{correct} of {10 * 25} pairs correct, {kept - correct} wrong kept"
+    )
