@@ -506,10 +506,14 @@ def auto_map(
     alignment: RigidTransform | None = None
     warp = TimeWarp()
     if ref_left and cand_left:
-        ref = _sample(np.asarray(reference_mm, dtype=np.float64), _instants())
+        ref_mm = np.asarray(reference_mm, dtype=np.float64)
         cand_mm = np.asarray(candidate_mm, dtype=np.float64)
-        if ref.shape[0] < 2 or cand_mm.shape[0] < 2:
-            raise OptionsNotApplicable("markers.auto_map needs recordings of at least 2 frames")
+        if ref_mm.shape[0] < 2 or cand_mm.shape[0] < 2:
+            raise OptionsNotApplicable(
+                "markers.auto_map needs at least 2 frames in each recording to pair "
+                "markers by trajectory"
+            )
+        ref = _sample(ref_mm, _instants())
         named = list(partner.items())
         anchors = named
         confident: list[_Guess] = []

@@ -288,3 +288,15 @@ def test_every_pair_of_the_five_walks_pairs_by_trajectory_without_a_confident_mi
         f"marker map, the 10 pairs of Walking_Hybrid_1_1..1_5, meaningless labels: "
         f"{correct} of {10 * 25} pairs correct, {kept - correct} wrong kept"
     )
+
+
+def test_a_single_frame_cannot_be_paired_by_trajectory_but_by_name_it_can() -> None:
+    one = np.zeros((1, 2, 3))
+    one[0, 1] = 100.0
+    with pytest.raises(OptionsNotApplicable, match="at least 2 frames"):
+        auto_map(one, ["A", "B"], one, ["X", "Y"])
+    by_name = auto_map(one, ["LASI", "R_HEEL"], one, ["L_IAS", "rhee"])
+    assert [(p.reference, p.candidate, p.by) for p in by_name.pairs] == [
+        ("LASI", "L_IAS", "synonym"),
+        ("R_HEEL", "rhee", "synonym"),
+    ]
