@@ -7,8 +7,9 @@ Definitions (also in the README):
 * **Catch and finish**: the two extremes of the handle along its drive axis.
   On an ergometer the catch is the extreme nearest the flywheel, and the
   flywheel lies beyond the rower's feet, so the catch is the extreme nearest
-  the feet: ``u`` points away from the mean position of the foot markers
-  (ankle, heel, toe, metatarsal, foot-stretcher labels). Without foot markers,
+  the feet: of the frames at the two ends of the handle's travel (5 % each),
+  those where the handle is nearer the mean of the foot markers (ankle, heel,
+  toe, metatarsal, foot-stretcher labels) are the catch side. Without foot markers,
   the body says it: at the finish the handle is drawn into the body, at the
   catch it is reached out in front, so the catch is the extreme where the
   handle is farthest from the seat (or hip) marker. With neither, the catch
@@ -68,6 +69,11 @@ CatchSide = Literal["feet", "seat"]
 # enough to move its speed peak by 2 % of the drive (and the finish with it);
 # 10 Hz keeps those pulses and still removes marker jitter.
 ROWING_CUTOFF_HZ = 10.0
+# The share of frames at each end of the handle's travel that stand for the
+# catch and the finish when telling them apart.
+END_SHARE = 0.05
+# Below this handle travel there are no strokes to find (a real stroke is over 1 m).
+MIN_TRAVEL_MM = 50.0
 
 # Labels (case-folded, subject prefix removed) that name each role. A label
 # matches when one of its separator-delimited words, or the label once
@@ -343,21 +349,30 @@ def _orient(
     feet: tuple[np.ndarray, np.ndarray] | None,
     seat: tuple[np.ndarray, np.ndarray] | None,
 ) -> tuple[np.ndarray, CatchSide]:
-    """``axis`` pointing from the catch to the finish, and which rule decided it."""
+    """``axis`` pointing from the catch to the finish, and which rule decided it.
+
+    The two ends of the stroke are the frames in the lowest and highest
+    ``END_SHARE`` of the handle's projection; the rule compares the mean
+    handle distance to the feet (nearest at the catch) or to the seat
+    (farthest at the catch) at the two ends.
+    """
     h = handle @ axis
+    low_cut, high_cut = np.percentile(h, [100.0 * END_SHARE, 100.0 * (1.0 - END_SHARE)])
+    low, high = h <= low_cut, h >= high_cut
+
+    def at_ends(body: np.ndarray) -> tuple[float, float]:
+        distance = np.linalg.norm(handle - body, axis=1)
+        return float(distance[low].mean()), float(distance[high].mean())
+
     if feet is not None:
-        # The catch is the extreme nearest the feet: the feet lie on the catch
-        # side, so the axis points away from them.
-        toward_feet = float((feet[0].mean(axis=0) - handle.mean(axis=0)) @ axis)
-        if abs(toward_feet) > 0.0:
-            return (axis if toward_feet < 0.0 else -axis), "feet"
+        near_low, near_high = at_ends(feet[0])
+        if near_low != near_high:
+            # The catch (low end of the oriented axis) is where the feet are nearest.
+            return (axis if near_low < near_high else -axis), "feet"
     if seat is not None:
-        # The handle is farthest from the seat at the catch: correlate the
-        # projection with the handle-seat distance; the catch is where h is low.
-        distance = np.linalg.norm(handle - seat[0], axis=1)
-        correlation = float(np.corrcoef(h, distance)[0, 1])
-        if math.isfinite(correlation) and correlation != 0.0:
-            return (axis if correlation < 0.0 else -axis), "seat"
+        far_low, far_high = at_ends(seat[0])
+        if far_low != far_high:
+            return (axis if far_low > far_high else -axis), "seat"
     raise RowingNotApplicable(
         "cannot tell the catch from the finish: the recording has no foot, seat or hip "
         "marker to show where the flywheel is"
@@ -439,6 +454,12 @@ def stroke_metrics(
 
     smooth, untrusted = _smooth(raw, rate_hz)
     axis = _principal_axis(_detrended(smooth[present]))
+    travel_mm = float(np.ptp(smooth[present] @ axis))
+    if travel_mm < MIN_TRAVEL_MM:
+        raise RowingNotApplicable(
+            f"no strokes on the handle: '{label}' travels {travel_mm:.1f} mm, "
+            f"less than the {MIN_TRAVEL_MM:g} mm of any stroke"
+        )
     seat_cols = _columns(labels, _SEAT, exclude=column)
     hip_cols = _columns(labels, _HIP, exclude=column)
     shoulder_cols = _columns(labels, _SHOULDER, exclude=column)
