@@ -129,6 +129,17 @@ def test_noise_and_gaps_change_the_stroke_rate_by_less_than_a_fifth_of_a_stroke(
     dirty = _metrics(dirty_synth)
     assert abs(dirty.stroke_rate_spm.mean - clean.stroke_rate_spm.mean) < 0.2
     assert dirty.strokes >= clean.strokes - 2
+    # And the rest of what a coach reads stays put (stated tolerances: 3 % of the
+    # drive for the sequence, 0.02 for the ratio, 2 mm of stroke, 2 % of speed).
+    assert abs(dirty.drive_recovery_ratio.mean - clean.drive_recovery_ratio.mean) < 0.02
+    assert abs(dirty.stroke_length_mm.mean - clean.stroke_length_mm.mean) < 2.0
+    assert dirty.handle_peak_speed_m_s.mean == pytest.approx(
+        clean.handle_peak_speed_m_s.mean, rel=0.02
+    )
+    for part in ("legs_pct", "trunk_pct", "arms_pct"):
+        noisy, exact = getattr(dirty.sequence, part), getattr(clean.sequence, part)
+        assert noisy is not None and exact is not None
+        assert abs(noisy - exact) < 3.0, part
 
 
 def test_stroke_length_and_peak_speed_match_the_handle_path() -> None:
