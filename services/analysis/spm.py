@@ -78,7 +78,8 @@ def _spm1d() -> ModuleType:
     # API process (it imports the pipeline) should not pay for at start.
     import spm1d
 
-    return spm1d
+    module: ModuleType = spm1d
+    return module
 
 
 def warm_up() -> float:
