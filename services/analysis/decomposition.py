@@ -36,7 +36,9 @@ Without cycles (``decompose_recordings``), the inputs are the two whole
 recordings ``(frames, markers, 3)`` at one rate: offset and gain are the same
 formulas over all present frames, ``timing_s`` is the lag of best pooled r of
 that marker (``timing.find_lag``, positive when the candidate starts later),
-and the shape residual is taken over the overlap at that lag.
+and the shape residual is taken over the overlap at that lag, each recording
+centred on its own mean over all its present frames and the candidate divided by
+its gain.
 
 Pooled over the markers with figures: the mean of the signed offsets per axis
 and of the timings, the mean gain per axis, and the RMS of the shape residuals

@@ -16,7 +16,8 @@ last. The test is spm1d's (Pataky's ``spm1d`` 0.4.55, called, not re-implemented
   the largest |t|.
 
 What spm1d returns is reported as it is: ``threshold`` is the critical value
-``zstar`` (RFT, with spm1d's Bonferroni check), ``max_statistic`` the largest
+``zstar`` (RFT, with spm1d's Bonferroni check; found by a faster root search on
+spm1d's own RFT function, see ``threshold``), ``max_statistic`` the largest
 value of the statistic curve, and each supra-threshold cluster gives its
 interpolated endpoints (spm1d's, in nodes ``0..points-1``) as % of the cycle,
 ``100 * node / (points - 1)``, with its cluster-level p value. The cycle is
@@ -386,11 +387,60 @@ def _clusters(inference: Any, points: int, *, signed: bool) -> tuple[SpmCluster,
     return tuple(found)
 
 
+def threshold(raw: Any, alpha: float) -> float:
+    """The RFT critical value of an spm1d SPM object at (one-tailed) ``alpha``.
+
+    spm1d solves ``P(z) = alpha`` for the corrected p value P of its RFT (with
+    the Bonferroni check, ``spm1d.rft1d.prob.rft``) by minimising ``(P(z) -
+    alpha)^2`` with Nelder-Mead from an approximate start: about 70 evaluations
+    of P, two thirds of a marker's whole test. P falls monotonically with z, so
+    a bracketing root search (Brent's method) on the same function finds the
+    same root in about 10: the thresholds agree to ~1e-11 relative (spm1d's own
+    search stops at xtol 1e-9), which the tests check against spm1d called
+    directly. Nothing can be cached instead: the threshold depends on the
+    degrees of freedom, the node count and the marker's own smoothness
+    estimate, so no two markers share one.
+    """
+    from scipy import optimize
+
+    prob = _spm1d().rft1d.prob
+    df, resels, nodes = raw.df, raw.resels, float(raw.Q)
+
+    def excess(z: float) -> float:
+        return float(prob.rft(1, 0, raw.STAT, z, df, resels, 1, nodes)[0]) - alpha
+
+    start = float(prob._approx_threshold(raw.STAT, alpha, df, resels, 1))
+    low, high = 0.5 * start, 2.0 * start
+    for _ in range(60):  # P is 1 near 0 and falls to 0: a bracket exists
+        if excess(low) > 0.0:
+            break
+        low *= 0.5
+    for _ in range(60):
+        if excess(high) < 0.0:
+            break
+        high *= 2.0
+    root: float = optimize.brentq(excess, low, high, xtol=1e-12, rtol=4 * np.finfo(float).eps)
+    return root
+
+
+def _inference(raw: Any, alpha: float, *, two_tailed: bool) -> Any:
+    """spm1d's ``raw.inference(alpha)``, step by step as spm1d 0.4.55 takes them
+    (``spm1d.stats._spm._SPM.inference``: interpolated clusters, not circular,
+    Bonferroni check), with the threshold from ``threshold``."""
+    zstar = threshold(raw, 0.5 * alpha if two_tailed else alpha)
+    clusters = raw._get_clusters(zstar, two_tailed, True, False)
+    clusters = raw._cluster_inference(clusters, two_tailed, True)
+    p_set = raw._setlevel_inference(zstar, clusters, two_tailed, True)
+    return raw._build_spmi(alpha, zstar, clusters, p_set, two_tailed)
+
+
 def _hotellings2(
     ref: np.ndarray, cand: np.ndarray, alpha: float
 ) -> tuple[SpmInference, np.ndarray | None]:
     spm1d = _spm1d()
-    inference, problem = _run(lambda: spm1d.stats.hotellings2(ref, cand).inference(alpha))
+    inference, problem = _run(
+        lambda: _inference(spm1d.stats.hotellings2(ref, cand), alpha, two_tailed=False)
+    )
     if inference is not None:
         problem = _finite(inference)
     if problem is not None:
@@ -409,7 +459,7 @@ def _ttest2(
 ) -> tuple[SpmInference, np.ndarray | None]:
     spm1d = _spm1d()
     inference, problem = _run(
-        lambda: spm1d.stats.ttest2(cand, ref).inference(alpha, two_tailed=True)
+        lambda: _inference(spm1d.stats.ttest2(cand, ref), alpha, two_tailed=True)
     )
     if inference is not None:
         problem = _finite(inference)

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import spm1d
 
 from services.analysis.cycles import cycles_from_marker, normalise_cycles
 from services.analysis.decomposition import decompose_cycles
-from services.analysis.spm import MarkerSpm, SpmInference, spm_compare, warm_up
+from services.analysis.spm import MarkerSpm, SpmInference, spm_compare, threshold, warm_up
 from services.c3d.labels import match_keys
 from services.c3d.recording import Recording
 from services.synth import LateArms, synth_rowing
@@ -18,7 +20,7 @@ TOL = {"rel": 1e-9, "abs": 1e-12}
 TRUNK = "C7"
 # The markers these tests compare (all 62 take ~3 s of CPU per comparison): the
 # trunk, the pelvis, and feet and shanks, where the halves differ most.
-CHOSEN = ("C7", "T10", "XIPH", "JN", "PELO", "LHEE", "RMT2", "LTIO", "RTIL")
+CHOSEN = ("C7", "T10", "XIPH", "JN", "LASIS", "LHEE", "RMT2", "LMM", "RLEK")
 
 
 @pytest.fixture(scope="module")
@@ -209,6 +211,21 @@ def test_late_arms_show_in_the_drive_at_the_hands_and_later() -> None:
     # A still marker, and one moving along one axis only, are reasons, not errors.
     assert result.markers[labels.index("LANK")].reason == "no_variation"
     assert result.markers[labels.index("SEAT")].reason == "too_few_axes"
+
+
+@pytest.mark.parametrize("fwhm", [2.5, 6.0, 12.0, 30.0, 90.0])
+def test_the_threshold_is_spm1d_s_over_degrees_of_freedom_and_smoothness(fwhm: float) -> None:
+    nodes = 101
+    resels = (1, (nodes - 1) / fwhm)
+    for p, m in ((3, 3), (3, 8), (2, 18), (3, 40)):
+        raw = SimpleNamespace(STAT="T2", df=(float(p), float(m)), resels=resels, Q=nodes)
+        for alpha in (0.05, 0.01):
+            theirs = spm1d.rft1d.T2.isf_resels(alpha, (p, m), resels, withBonf=True, nNodes=nodes)
+            assert threshold(raw, alpha) == pytest.approx(theirs, **TOL)
+    for v in (2.0, 7.3, 18.0, 60.0):
+        raw = SimpleNamespace(STAT="T", df=(1, v), resels=resels, Q=nodes)
+        theirs = spm1d.rft1d.t.isf_resels(0.025, v, resels, withBonf=True, nNodes=nodes)
+        assert threshold(raw, 0.025) == pytest.approx(theirs, **TOL)
 
 
 def test_bad_arguments_are_value_errors(stacks: tuple[np.ndarray, np.ndarray]) -> None:
