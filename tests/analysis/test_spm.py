@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -119,6 +122,9 @@ def test_a_bump_on_a_trunk_marker_is_found_where_it_was_put(
         assert cluster.start_pct < 60.0 and cluster.end_pct > 40.0  # overlaps 40-60 %
         assert cluster.start_pct >= 30.0 and cluster.end_pct <= 70.0  # lies inside 30-70 %
         assert 0.0 <= cluster.p < 0.05
+    summary = json.loads(json.dumps(after.to_dict()))
+    assert summary["test"] == "hotellings2" and summary["corrected_across_markers"] is False
+    assert summary["markers"][m]["clusters"][0]["start_pct"] == clusters[0].start_pct
     # Each marker is tested on its own: the bump changes no other marker's figures.
     for other in range(len(CHOSEN)):
         if other != m:
@@ -238,5 +244,13 @@ def test_bad_arguments_are_value_errors(stacks: tuple[np.ndarray, np.ndarray]) -
         spm_compare(stacks[0], stacks[1], labels[:-1])
 
 
-def test_warm_up_runs_a_test() -> None:
+def test_spm1d_and_matplotlib_are_imported_on_first_use_not_with_the_module() -> None:
+    # The API process imports the pipeline; it must not pay for matplotlib.
+    code = (
+        "import sys, services.analysis.spm as spm\n"
+        "assert 'spm1d' not in sys.modules and 'matplotlib' not in sys.modules\n"
+        "spm.warm_up()\n"
+        "assert 'spm1d' in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
     assert warm_up() >= 0.0
