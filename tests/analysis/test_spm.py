@@ -22,7 +22,7 @@ from tests.analysis.halves import Half, hann_bump, treadmill_halves
 TOL = {"rel": 1e-9, "abs": 1e-12}
 TRUNK = "C7"
 # The markers these tests compare (all 62 take ~3 s of CPU per comparison): the
-# trunk, the pelvis, and feet and shanks, where the halves differ most.
+# trunk, the pelvis, a knee, and feet, where the halves differ most.
 CHOSEN = ("C7", "T10", "XIPH", "JN", "LASIS", "LHEE", "RMT2", "LMM", "RLEK")
 
 
