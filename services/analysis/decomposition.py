@@ -55,6 +55,7 @@ from typing import Any, Final
 import numpy as np
 
 from services.analysis import timing as time_alignment
+from services.indicators.errors import NoOverlappingSamples
 
 # A mean cycle whose SD over the cycle is below this (mm) on an axis does not move along it.
 STILL_MM: Final = 1e-6
@@ -272,8 +273,9 @@ def _recording_marker(
     moving = np.isfinite(gain) & (gain > 0.0)
     try:
         lag = time_alignment.find_lag(ref, cand, max_lag)
-    except ValueError:
-        return MarkerDifference(label, _float3(offset), _gain3(gain), None, None)
+    except NoOverlappingSamples as exc:
+        # This marker alone: present in both, but never at once within the lags searched.
+        return MarkerDifference(label, _float3(offset), _gain3(gain), None, None, exc.message)
     if not moving.any() or not math.isfinite(lag.pearson):
         return MarkerDifference(label, _float3(offset), _gain3(gain), None, None)
     r_part, c_part = time_alignment.overlap(ref, cand, lag.lag_frames)

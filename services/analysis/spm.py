@@ -243,6 +243,8 @@ def spm_compare(
     """
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must be within (0, 1), got {alpha}")
+    if test not in ("hotellings2", "ttest2"):
+        raise ValueError(f"test must be 'hotellings2' or 'ttest2', got {test!r}")
     ref = np.asarray(reference, dtype=np.float64)
     cand = np.asarray(candidate, dtype=np.float64)
     _check(ref, cand, labels)

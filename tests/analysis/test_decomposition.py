@@ -190,3 +190,14 @@ def test_a_marker_missing_throughout_has_a_reason() -> None:
     candidate[:, 10] = np.nan
     marker = decompose_cycles(reference, candidate, ("m",)).markers[0]
     assert marker.offset_mm is None and marker.reason is not None
+
+
+def test_without_cycles_a_marker_never_present_in_both_at_once_has_a_reason() -> None:
+    rng = np.random.default_rng(1)
+    reference = np.cumsum(rng.normal(size=(200, 1, 3)), axis=0)
+    candidate = reference.copy()
+    reference[100:] = np.nan
+    candidate[:150] = np.nan  # 50 frames apart: no overlap within 10 frames of lag
+    marker = decompose_recordings(reference, candidate, ("m",), 100.0, max_lag=10).markers[0]
+    assert marker.timing is None and marker.reason is not None and "every lag" in marker.reason
+    assert marker.offset_mm is not None  # the offset and gain need no overlap

@@ -238,6 +238,8 @@ def test_bad_arguments_are_value_errors(stacks: tuple[np.ndarray, np.ndarray]) -
     labels = CHOSEN
     with pytest.raises(ValueError, match="alpha"):
         spm_compare(stacks[0], stacks[1], labels, alpha=1.5)
+    with pytest.raises(ValueError, match="test must be"):
+        spm_compare(stacks[0], stacks[1], labels, test="anova1")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="share points and markers"):
         spm_compare(stacks[0], stacks[1][:, :50], labels)
     with pytest.raises(ValueError, match="labels"):
