@@ -86,6 +86,7 @@ beside it gives the reason, keyed by its path in that entry (``"cmc"``,
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -94,6 +95,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from services.indicators.breakdown import pearson
+from services.indicators.kernel import MarkerSums, marker_sums
+from services.results.model import Reason
 
 AXES = ("x", "y", "z")
 MIRROR_MARGIN = 0.2  # a reflected r must beat the plain r by more than this...
@@ -117,7 +120,7 @@ _KEYS = (
     "linear_fit.r2",
 )
 _MEANS = frozenset(_KEYS[5:])  # the indicators averaged over channels, not pooled from sums
-_DEFINED: Mapping[str, str] = MappingProxyType({})
+_DEFINED: Mapping[str, Reason] = MappingProxyType({})
 
 
 class Level(NamedTuple):
@@ -153,7 +156,7 @@ class MarkerWaveform(NamedTuple):
     samples: int  # counted samples (g, f) of this marker
     indicators: Level
     per_axis: tuple[Level, Level, Level]  # x, y, z
-    undefined: Mapping[str, str]  # "cmc", "per_axis.y.cmc"... -> reason
+    undefined: Mapping[str, Reason]  # "cmc", "per_axis.y.cmc"... -> reason
 
     def to_dict(self) -> dict[str, Any]:
         entry: dict[str, Any] = {"label": self.label, **self.indicators.to_dict()}
@@ -162,7 +165,9 @@ class MarkerWaveform(NamedTuple):
             name: level.to_dict() for name, level in zip(AXES, self.per_axis, strict=True)
         }
         if self.undefined:
-            entry["undefined"] = dict(self.undefined)
+            entry["undefined"] = {
+                path: describe(reason, path, pooled=False) for path, reason in self.undefined.items()
+            }
         return entry
 
 
@@ -193,7 +198,10 @@ class WaveformIndicators:
     mirror: MirrorCheck
     samples: int  # counted (g, f, m) samples
     cmc_undefined_channels: int  # channels of markers with w_m > 0 whose CMC is None
-    undefined: Mapping[str, str]  # "pooled.cmc", "per_axis.y.cmc", "mirror.pearson"... -> reason
+    undefined: Mapping[str, Reason]  # "pooled.cmc", "per_axis.y.cmc", "mirror.pearson"...
+    # (9, 4M + 4): the indicators of ``Level`` (rows, in its order) at every level
+    # (columns, laid out as below), NaN where undefined: for vectorised rounding.
+    table: np.ndarray
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready; ``json.dumps(..., allow_nan=False)`` accepts it."""
@@ -209,95 +217,13 @@ class WaveformIndicators:
             "samples": self.samples,
         }
         if self.undefined:
-            result["undefined"] = dict(self.undefined)
+            result["undefined"] = {
+                path: describe(reason, path, pooled=True) for path, reason in self.undefined.items()
+            }
         return result
 
 
 # --- the sums --------------------------------------------------------------------------------
-
-
-# Frames are summed in blocks of about this many values per array (256 kB), so
-# that the shifted copies and the products stay in cache: whole-array passes
-# over a 3000 x 50 x 3 recording were memory-bound, at twice the time.
-_BLOCK_VALUES = 32768
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class _Sums:
-    """Raw sums per cycle g and channel c = 3m + a (column order of the markers' axes).
-
-    Over the counted frames of each cycle: ``u = x - x0``, ``v = y - y0`` and
-    ``d = x - y``, each channel shifted by its first counted value (x0, y0).
-    Shifting by a value of the series itself (not 0, not the mean) makes the
-    one-pass centred sums Σu² - (Σu)²/n safe: the shift lies inside the data,
-    so no digit is lost to the distance from the origin, and a channel that
-    never moves has u = 0 exactly, hence C_xx = 0 and ROM = 0 exactly.
-    """
-
-    valid: np.ndarray  # (G, F, M) bool: the sample counts
-    x0: np.ndarray  # (3M,) mm; NaN for a marker never counted
-    y0: np.ndarray
-    su: np.ndarray  # (G, 3M) Σ_f u
-    sv: np.ndarray  # (G, 3M) Σ_f v
-    sd: np.ndarray  # (G, 3M) Σ_f d
-    qu: np.ndarray  # (G, 3M) Σ_f u²
-    qv: np.ndarray  # (G, 3M) Σ_f v²
-    quv: np.ndarray  # (3M,) Σ uv over every cycle
-    qd: np.ndarray  # (3M,) Σ d²
-    ad: np.ndarray  # (3M,) Σ |d|
-    rom: np.ndarray  # (3M,) max u - min u (0 where never counted)
-
-
-def _sums(x_mm: np.ndarray, y_mm: np.ndarray) -> _Sums:
-    """The sums of ``_Sums`` for ``(G, F, M, 3)`` arrays."""
-    g, f, m, _ = x_mm.shape
-    c = 3 * m
-    # One copy now if the caller's arrays are not C-ordered (a fancy-indexed
-    # slice of a recording may not be): every reshape below would copy again.
-    x_mm, y_mm = np.ascontiguousarray(x_mm), np.ascontiguousarray(y_mm)
-    # (G, F, 3M) throughout: numpy's inner loops over a trailing axis of 3 (a
-    # reduction over the axes, a mask broadcast along them) run 5-10x slower.
-    x, y = x_mm.reshape(g, f, c), y_mm.reshape(g, f, c)
-    step = max(1, _BLOCK_VALUES // max(g * c, 1))
-    blocks = [slice(start, start + step) for start in range(0, f, step)]
-    valid = np.empty((g, f, m), dtype=bool)
-    for b in blocks:
-        with np.errstate(invalid="ignore"):
-            # x - y is finite exactly where both are (NaN and inf propagate, inf - inf is NaN).
-            finite = np.isfinite(x[:, b] - y[:, b])
-        np.logical_and(finite[..., 0::3], finite[..., 1::3], out=valid[:, b])
-        valid[:, b] &= finite[..., 2::3]
-    rows = valid.reshape(g * f, m)
-    if rows.shape[0] == 0:
-        x0 = y0 = np.full(c, np.nan)
-    else:
-        first = np.repeat(rows.argmax(axis=0), 3)  # first counted row (0 if none)
-        columns = np.arange(c)
-        x0, y0 = x.reshape(g * f, c)[first, columns], y.reshape(g * f, c)[first, columns]
-    complete = bool(valid.all())
-    su, sv, sd, qu, qv = (np.zeros((g, c)) for _ in range(5))
-    quv, qd, ad, high, low = (np.zeros(c) for _ in range(5))
-    for b in blocks:
-        xb, yb = x[:, b], y[:, b]
-        with np.errstate(invalid="ignore"):
-            u, v, d = xb - x0, yb - y0, xb - yb
-        if not complete:
-            missing = ~np.repeat(valid[:, b], 3, axis=2)
-            for array in (u, v, d):
-                np.putmask(array, missing, 0.0)
-        su += u.sum(axis=1)
-        sv += v.sum(axis=1)
-        sd += d.sum(axis=1)
-        qu += np.einsum("gfc,gfc->gc", u, u)
-        qv += np.einsum("gfc,gfc->gc", v, v)
-        quv += np.einsum("gfc,gfc->c", u, v)
-        qd += np.einsum("gfc,gfc->c", d, d)
-        ad += np.abs(d, out=d).sum(axis=(0, 1))
-        # Uncounted samples are 0 in u and the first counted one is 0 too, so
-        # the zeros never move the max or the min.
-        np.maximum(high, u.max(axis=(0, 1)), out=high)
-        np.minimum(low, u.min(axis=(0, 1)), out=low)
-    return _Sums(valid, x0, y0, su, sv, sd, qu, qv, quv, qd, ad, high - low)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -317,43 +243,41 @@ class _Channels:
     cmc_total: np.ndarray  # the CMC's denominator variance (NaN where no degree of freedom)
 
 
-def _channels(x_mm: np.ndarray, y_mm: np.ndarray) -> _Channels:
-    m = x_mm.shape[2]
-    s = _sums(x_mm, y_mm)
-    su, sv, sd, qu, qv = s.su, s.sv, s.sd, s.qu, s.qv
-    frames = np.repeat(s.valid.sum(axis=1), 3, axis=1)  # (G, 3M): F_g
-    sq_diff, abs_diff, rom = s.qd, s.ad, s.rom
-    counts = frames.sum(axis=0)  # (3M,)
-    n = np.maximum(counts, 1).astype(np.float64)
-    sum_u, sum_v = su.sum(axis=0), sv.sum(axis=0)
-    seen = counts > 0
+def stack_sums(x_mm: np.ndarray, y_mm: np.ndarray) -> MarkerSums:
+    """The kernel's sums of ``(G, F, M, 3)`` stacks paired column by column, cycle by cycle."""
+    g, f, m, _ = x_mm.shape
+    columns = np.arange(m, dtype=np.uintp)
+    flat_x = np.ascontiguousarray(x_mm, dtype=np.float64).reshape(g * f, m, 3)
+    flat_y = np.ascontiguousarray(y_mm, dtype=np.float64).reshape(g * f, m, 3)
+    return marker_sums(flat_x, flat_y, columns, columns, g * f, max(g, 1) if f else 1)
+
+
+def _channels(s: MarkerSums) -> _Channels:
+    counts = s.counts
+    seen = (counts > 0)[:, None]
+    frames = s.cycle_counts[:, :, None].astype(np.float64)  # (G, M, 1): F_g
+    _, _, cross_g, ref_g, cand_g = s.cycle_sums_mm2
+    gap = s.cycle_means_mm[..., :3] - s.cycle_means_mm[..., 3:]
+    n = np.maximum(counts, 1)[:, None].astype(np.float64)
     with np.errstate(all="ignore"):
-        ref_sq = np.maximum(qu.sum(axis=0) - sum_u * sum_u / n, 0.0)
-        cand_sq = np.maximum(qv.sum(axis=0) - sum_v * sum_v / n, 0.0)
-        cross = s.quv - sum_u * sum_v / n
-        per_cycle = np.maximum(frames, 1).astype(np.float64)
-        # Σ_p Σ_f (Y_gpf - Ȳ_g)² = S_xx,g + S_yy,g + F_g (m_x,g - m_y,g)² / 2: the
+        # Σ_p Σ_f (Y_gpf - Ȳ_g)² = C_xx,g + C_yy,g + F_g (m_x,g - m_y,g)² / 2: the
         # within-cycle centred sums plus the gap between the two cycle means.
-        total_ss = ((su * su + sv * sv - sd * sd / 2.0) / per_cycle).sum(axis=0)
-        total_ss = qu.sum(axis=0) + qv.sum(axis=0) - total_ss
-        dof = np.clip(2 * frames - 1, 0, None).sum(axis=0)
+        total_ss = (ref_g + cand_g + frames * gap * gap / 2.0).sum(axis=0)
+        dof = np.clip(2 * s.cycle_counts - 1, 0, None).sum(axis=0)[:, None]
         cmc_total = np.where(dof > 0, np.maximum(total_ss, 0.0) / np.maximum(dof, 1), np.nan)
-        cmc_between = np.where(seen, sq_diff / (2.0 * n), np.nan)
-        ref_mean = np.where(seen, s.x0 + sum_u / n, np.nan)
-        cand_mean = np.where(seen, s.y0 + sum_v / n, np.nan)
-    shape = (m, 3)
+        cmc_between = np.where(seen, s.sums_mm2[0] / (2.0 * n), np.nan)
     return _Channels(
-        counts=counts[0::3],
-        sq_diff=sq_diff.reshape(shape),
-        abs_diff=abs_diff.reshape(shape),
-        cross=cross.reshape(shape),
-        ref_sq=ref_sq.reshape(shape),
-        cand_sq=cand_sq.reshape(shape),
-        ref_mean=ref_mean.reshape(shape),
-        cand_mean=cand_mean.reshape(shape),
-        rom=np.where(seen, rom, np.nan).reshape(shape),
-        cmc_between=cmc_between.reshape(shape),
-        cmc_total=cmc_total.reshape(shape),
+        counts=counts,
+        sq_diff=s.sums_mm2[0],
+        abs_diff=s.abs_diff_mm,
+        cross=s.sums_mm2[1],
+        ref_sq=s.sums_mm2[2],
+        cand_sq=s.sums_mm2[3],
+        ref_mean=np.where(seen, s.means_mm[:, :3], np.nan),
+        cand_mean=np.where(seen, s.means_mm[:, 3:], np.nan),
+        rom=np.where(seen, s.rom_mm, np.nan),
+        cmc_between=cmc_between,
+        cmc_total=cmc_total,
     )
 
 
@@ -422,8 +346,23 @@ def waveform_indicators(
     x, y, w = _check(reference, candidate, weights, len(labels))
     if x.ndim != 4:
         raise ValueError(f"reference and candidate must be (G, F, M, 3), not {x.shape}")
-    c = _channels(x, y)
+    return indicators_from_sums(stack_sums(x, y), labels, None if weights is None else w)
+
+
+def indicators_from_sums(
+    sums: MarkerSums, labels: Sequence[str], weights: np.ndarray | None = None
+) -> WaveformIndicators:
+    """``waveform_indicators`` from the kernel's sums (``marker_sums`` or ``stack_sums``).
+
+    The frame-by-frame comparison calls the kernel on the recordings themselves
+    (through their paired columns, no copy) and the aligned one on its stacks:
+    both end here, in the same formulas.
+    """
     m = len(labels)
+    if sums.counts.shape != (m,):
+        raise ValueError(f"{sums.counts.shape[0]} summed markers but {m} labels")
+    w = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
+    c = _channels(sums)
     counts3 = np.repeat(c.counts[:, None], 3, axis=1)
     values = _summed(counts3.astype(np.float64), w)
     e = _summed(c.sq_diff, w)
@@ -494,6 +433,7 @@ def waveform_indicators(
         samples=int(c.counts.sum()),
         cmc_undefined_channels=int(((w > 0)[:, None] & ~np.isfinite(cmc_ch)).sum()),
         undefined=MappingProxyType(undefined) if undefined else _DEFINED,
+        table=np.stack(columns),
     )
 
 
@@ -518,6 +458,54 @@ def _mirror(c: _Channels, w: np.ndarray, plain: float | None) -> MirrorCheck:
     )
 
 
+class CyclePooled(NamedTuple):
+    """One cycle's pooled pearson, mse (mm²), rmse (mm), mae (mm) and counted samples."""
+
+    pearson: float | None
+    mse: float | None
+    rmse: float | None
+    mae: float | None
+    samples: int
+    undefined: Mapping[str, Reason]
+
+
+def per_cycle_pooled(sums: MarkerSums, weights: np.ndarray | None = None) -> list[CyclePooled]:
+    """Each cycle's pooled indicators from the kernel's per-cycle sums (``stack_sums``).
+
+    Same definitions and weights as ``waveform_indicators``, each cycle's channel
+    means its own: r_g = Σ_w C_xy,g / sqrt(Σ_w C_xx,g Σ_w C_yy,g), MSE_g = Σ_w E_g /
+    Σ_w 3 F_g,m, MAE_g = Σ_w A_g / Σ_w 3 F_g,m.
+    """
+    m = sums.counts.shape[0]
+    w = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
+    e, a, cross, ref_sq, cand_sq = (
+        np.einsum("gma,m->g", part, w) for part in sums.cycle_sums_mm2
+    )
+    values = 3.0 * (sums.cycle_counts @ w)
+    with np.errstate(all="ignore"):
+        mse = np.where(values > 0, e / np.maximum(values, 1e-300), np.nan)
+        mae = np.where(values > 0, a / np.maximum(values, 1e-300), np.nan)
+        rmse = np.sqrt(mse)
+    r = pearson(cross, ref_sq, cand_sq)
+    samples = sums.cycle_counts.sum(axis=1).tolist()
+    found = []
+    for g, row in enumerate(zip(r.tolist(), mse.tolist(), rmse.tolist(), mae.tolist(), strict=True)):
+        numbers = [v if math.isfinite(v) else None for v in row]
+        undefined: dict[str, Reason] = {}
+        if values[g] == 0:
+            undefined = dict.fromkeys(("pearson", "mse", "rmse", "mae"), Reason.NO_SAMPLES)
+        else:
+            for key, value in zip(("mse", "rmse", "mae"), numbers[1:], strict=True):
+                if value is None:
+                    undefined[key] = Reason.OVERFLOW
+            if numbers[0] is None:
+                undefined["pearson"] = _still(ref_sq[g] == 0.0, cand_sq[g] == 0.0)
+        found.append(
+            CyclePooled(*numbers, samples=int(samples[g]), undefined=undefined or _DEFINED)
+        )
+    return found
+
+
 def pooled_only(
     reference: np.ndarray, candidate: np.ndarray, weights: np.ndarray | None = None
 ) -> dict[str, Any]:
@@ -528,39 +516,21 @@ def pooled_only(
     weights as ``waveform_indicators``; an ``undefined`` map when one is None.
     """
     x, y, w = _check(reference, candidate, weights, None)
-    s = _sums(x.reshape(1, -1, *x.shape[-2:]), y.reshape(1, -1, *y.shape[-2:]))
-    wc = np.repeat(w, 3)  # per channel
-    counts = np.repeat(s.valid.sum(axis=(0, 1)), 3)
-    n = np.maximum(counts, 1).astype(np.float64)
-    sum_u, sum_v = s.su[0], s.sv[0]
-    with np.errstate(all="ignore"):
-        cross = s.quv - sum_u * sum_v / n
-        ref_sq = np.maximum(s.qu[0] - sum_u * sum_u / n, 0.0)
-        cand_sq = np.maximum(s.qv[0] - sum_v * sum_v / n, 0.0)
-        values = float(wc @ counts)
-        e = float(wc @ s.qd)
-        a = float(wc @ s.ad)
-        mse = e / values if values > 0 else float("nan")
-        mae = a / values if values > 0 else float("nan")
-    r = float(pearson(np.array([wc @ cross]), np.array([wc @ ref_sq]), np.array([wc @ cand_sq]))[0])
+    one = per_cycle_pooled(
+        stack_sums(x.reshape(1, -1, *x.shape[-2:]), y.reshape(1, -1, *y.shape[-2:])), w
+    )[0]
     found: dict[str, Any] = {
-        "pearson": r if np.isfinite(r) else None,
-        "mse": mse if np.isfinite(mse) else None,
-        "rmse": float(np.sqrt(mse)) if np.isfinite(mse) else None,
-        "mae": mae if np.isfinite(mae) else None,
-        "samples": int(s.valid.sum()),
+        "pearson": one.pearson,
+        "mse": one.mse,
+        "rmse": one.rmse,
+        "mae": one.mae,
+        "samples": one.samples,
     }
-    undefined: dict[str, str] = {}
-    if values == 0:
-        undefined = dict.fromkeys(("pearson", "mse", "rmse", "mae"), NO_WEIGHTED_SAMPLES)
-    else:
-        for key in ("mse", "rmse", "mae"):
-            if found[key] is None:
-                undefined[key] = OVERFLOW
-        if found["pearson"] is None:
-            undefined["pearson"] = _pooled_r_reason(float(wc @ ref_sq), float(wc @ cand_sq), "")
-    if undefined:
-        found["undefined"] = undefined
+    if one.undefined:
+        found["undefined"] = {
+            key: describe(reason, f"pooled.{key}", pooled=True)
+            for key, reason in one.undefined.items()
+        }
     return found
 
 
@@ -575,13 +545,12 @@ def _none_where(values: np.ndarray, ok: np.ndarray) -> list[float | None]:
     return found
 
 
-def _pooled_r_reason(ref_sq: float, cand_sq: float, along: str) -> str:
-    if ref_sq == 0.0 and cand_sq == 0.0:
-        return f"no marker with weight > 0 moves{along} in either recording (zero variance)"
-    if ref_sq == 0.0 or cand_sq == 0.0:
-        side = "reference" if ref_sq == 0.0 else "candidate"
-        return f"no {side} marker with weight > 0 moves{along} (zero variance)"
-    return OVERFLOW
+def _still(ref_flat: bool, cand_flat: bool) -> Reason:
+    if ref_flat and cand_flat:
+        return Reason.BOTH_STILL
+    if ref_flat:
+        return Reason.REFERENCE_STILL
+    return Reason.CANDIDATE_STILL if cand_flat else Reason.OVERFLOW
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -597,89 +566,147 @@ class _Explainer:
     ok: list[np.ndarray]  # one flat mask per indicator of _KEYS
     m: int
 
-    def marker(self, j: int) -> dict[str, str]:
-        found = self._entry(3 * self.m + j, "", self._marker_reason(j, ""))
+    def marker(self, j: int) -> dict[str, Reason]:
+        found = self._entry(3 * self.m + j, "", self._marker_reason(j))
         for a, name in enumerate(AXES):
             found |= self._entry(3 * j + a, f"per_axis.{name}.", self._channel_reason(j, a))
         return found
 
-    def pooled(self) -> dict[str, str]:
+    def pooled(self) -> dict[str, Reason]:
         p = 4 * self.m
-        found = self._entry(p + 3, "pooled.", self._level_reason(p + 3, ""))
+        found = self._entry(p + 3, "pooled.", self._level_reason(p + 3))
         for a, name in enumerate(AXES):
-            along = f" along {name}"
-            found |= self._entry(p + a, f"per_axis.{name}.", self._level_reason(p + a, along))
+            found |= self._entry(p + a, f"per_axis.{name}.", self._level_reason(p + a))
         return found
 
-    def _entry(self, i: int, prefix: str, reason: Callable[[str], str]) -> dict[str, str]:
+    def _entry(self, i: int, prefix: str, reason: Callable[[str], Reason]) -> dict[str, Reason]:
         return {
             prefix + key: reason(key)
             for key, good in zip(_KEYS, self.ok, strict=True)
             if not good[i]
         }
 
-    def _channel_reason(self, j: int, a: int) -> Callable[[str], str]:
-        i, along = 3 * j + a, f" along {AXES[a]}"
+    def _channel_reason(self, j: int, a: int) -> Callable[[str], Reason]:
+        i = 3 * j + a
 
-        def reason(key: str) -> str:
+        def reason(key: str) -> Reason:
             if self.counts[j] == 0:
-                return NO_SAMPLES
+                return Reason.NO_SAMPLES
             ref_flat, cand_flat = self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0
             if key == "pearson":
-                if self.counts[j] == 1:
-                    return ONE_SAMPLE
-                return _marker_r_reason(ref_flat, cand_flat, along)
+                return Reason.ONE_SAMPLE if self.counts[j] == 1 else _still(ref_flat, cand_flat)
             if key == "rmse_pct_rom" and self.rom[i] == 0.0:
-                return f"the reference marker does not move{along} (range of motion 0)"
+                return Reason.NO_RANGE
             if key == "cmc":
                 if not self.cmc_total[i] > 0.0:
-                    return f"neither recording varies within a cycle{along} (zero total variance)"
-                return COMPLEX
+                    return Reason.NO_CYCLE_VARIANCE
+                return Reason.COMPLEX
             if key in ("linear_fit.a1", "linear_fit.a0") or (key == "linear_fit.r2" and ref_flat):
-                return f"the reference marker never moves{along} (zero variance): no fit"
+                return Reason.REFERENCE_STILL
             if key == "linear_fit.r2" and cand_flat:
-                return f"the candidate marker never moves{along} (zero variance): R² is 0/0"
-            return OVERFLOW
+                return Reason.CANDIDATE_STILL
+            return Reason.OVERFLOW
 
         return reason
 
-    def _marker_reason(self, j: int, along: str) -> Callable[[str], str]:
+    def _marker_reason(self, j: int) -> Callable[[str], Reason]:
         i = 3 * self.m + j
 
-        def reason(key: str) -> str:
+        def reason(key: str) -> Reason:
             if self.counts[j] == 0:
-                return NO_SAMPLES
+                return Reason.NO_SAMPLES
             if key in _MEANS:
-                return "undefined on every axis of the marker (see per_axis)"
+                return Reason.NONE_DEFINED
             if key == "pearson":
                 if self.counts[j] == 1:
-                    return ONE_SAMPLE
-                return _marker_r_reason(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0, along)
+                    return Reason.ONE_SAMPLE
+                return _still(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0)
             if key == "rmse_pct_rom" and self.rom[i] == 0.0:
-                return "the reference marker does not move (range of motion 0 on every axis)"
-            return OVERFLOW
+                return Reason.NO_RANGE
+            return Reason.OVERFLOW
 
         return reason
 
-    def _level_reason(self, i: int, along: str) -> Callable[[str], str]:
-        def reason(key: str) -> str:
+    def _level_reason(self, i: int) -> Callable[[str], Reason]:
+        def reason(key: str) -> Reason:
             if self.values[i] == 0:
-                return NO_WEIGHTED_SAMPLES
+                return Reason.NO_SAMPLES
             if key in _MEANS:
-                return f"undefined for every marker with weight > 0{along}"
+                return Reason.NONE_DEFINED
             if key == "pearson":
-                return _pooled_r_reason(float(self.ref_sq[i]), float(self.cand_sq[i]), along)
+                return _still(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0)
             if key == "rmse_pct_rom" and self.rom[i] == 0.0:
-                return f"no reference marker with weight > 0 moves{along} (range of motion 0)"
-            return OVERFLOW
+                return Reason.NO_RANGE
+            return Reason.OVERFLOW
 
         return reason
 
 
-def _marker_r_reason(ref_flat: bool, cand_flat: bool, along: str) -> str:
-    if ref_flat and cand_flat:
-        return f"neither recording's marker moves{along} (zero variance)"
-    if ref_flat or cand_flat:
-        side = "reference" if ref_flat else "candidate"
-        return f"the {side} marker never moves{along} (zero variance)"
-    return OVERFLOW
+# --- the prose of each reason, where it sits ---------------------------------------------------
+
+
+def describe(reason: Reason, path: str, *, pooled: bool) -> str:
+    """The sentence for ``reason`` at ``path`` of a marker entry (``pooled`` False) or of the
+    top level (True): the README's prose for the codes, in the words of that place."""
+    parts = path.split(".")
+    along = f" along {parts[1]}" if parts[0] == "per_axis" else ""
+    key = parts[-1] if parts[-2:-1] != ["linear_fit"] else f"linear_fit.{parts[-1]}"
+    if parts[0] == "mirror":
+        key = "pearson"
+    if pooled:
+        return _level_prose(reason, key, along)
+    return _channel_prose(reason, key, along) if along else _marker_prose(reason, key)
+
+
+def _level_prose(reason: Reason, key: str, along: str) -> str:
+    match reason:
+        case Reason.NO_SAMPLES:
+            return NO_WEIGHTED_SAMPLES
+        case Reason.NONE_DEFINED:
+            return f"undefined for every marker with weight > 0{along}"
+        case Reason.BOTH_STILL:
+            return f"no marker with weight > 0 moves{along} in either recording (zero variance)"
+        case Reason.REFERENCE_STILL | Reason.CANDIDATE_STILL:
+            side = "reference" if reason is Reason.REFERENCE_STILL else "candidate"
+            return f"no {side} marker with weight > 0 moves{along} (zero variance)"
+        case Reason.NO_RANGE:
+            return f"no reference marker with weight > 0 moves{along} (range of motion 0)"
+    return _common_prose(reason)
+
+
+def _channel_prose(reason: Reason, key: str, along: str) -> str:
+    fit = key.startswith("linear_fit.")
+    match reason:
+        case Reason.NO_RANGE:
+            return f"the reference marker does not move{along} (range of motion 0)"
+        case Reason.NO_CYCLE_VARIANCE:
+            return f"neither recording varies within a cycle{along} (zero total variance)"
+        case Reason.REFERENCE_STILL if fit:
+            return f"the reference marker never moves{along} (zero variance): no fit"
+        case Reason.CANDIDATE_STILL if fit:
+            return f"the candidate marker never moves{along} (zero variance): R² is 0/0"
+    return _marker_prose(reason, key, along)
+
+
+def _marker_prose(reason: Reason, key: str, along: str = "") -> str:
+    match reason:
+        case Reason.NONE_DEFINED:
+            return "undefined on every axis of the marker (see per_axis)"
+        case Reason.BOTH_STILL:
+            return f"neither recording's marker moves{along} (zero variance)"
+        case Reason.REFERENCE_STILL | Reason.CANDIDATE_STILL:
+            side = "reference" if reason is Reason.REFERENCE_STILL else "candidate"
+            return f"the {side} marker never moves{along} (zero variance)"
+        case Reason.NO_RANGE:
+            return "the reference marker does not move (range of motion 0 on every axis)"
+    return _common_prose(reason)
+
+
+def _common_prose(reason: Reason) -> str:
+    return {
+        Reason.NO_SAMPLES: NO_SAMPLES,
+        Reason.ONE_SAMPLE: ONE_SAMPLE,
+        Reason.COMPLEX: COMPLEX,
+        Reason.OVERFLOW: OVERFLOW,
+        Reason.NO_CYCLE_VARIANCE: "neither recording varies within a cycle (zero total variance)",
+    }.get(reason, str(reason))

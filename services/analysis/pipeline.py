@@ -1,4 +1,4 @@
-"""``analyse``: a comparison driven by its options, from two recordings to the result JSON.
+"""``analyse``: a comparison driven by its options, from two recordings to its typed result.
 
 The steps, in order (each is off unless its option is set, but resampling):
 
@@ -13,11 +13,17 @@ The steps, in order (each is off unless its option is set, but resampling):
 6. the same space: nothing, translation or a rigid transform, fitted on
    the samples that step 5 paired (cycle by cycle with cycles: a recording
    drifts from one cycle to the next, a walkway trial by metres);
-7. the indicators: the paper's (``services.indicators.compare``, the same
-   kernel) and the fuller set (``services.analysis.measures``), then per cycle.
+7. the indicators, the paper's and the fuller set at once
+   (``services.analysis.measures``), from the one compiled kernel's sums
+   (``services.indicators.kernel``): over the recordings themselves, through
+   their paired columns, frame by frame; over the aligned stacks otherwise;
+   then per cycle from the same call's per-cycle sums.
 
 With default options every step is the identity and the result's paper
-indicators, warnings and breakdowns are those of ``compare`` itself.
+indicators, warnings and breakdowns are those of ``compare`` (the same sums),
+to the result's 12 significant digits. The result is a
+``services.results.model.ComparisonResult``; the bulky arrays (mean cycles,
+the DTW path) are ``services.results.curves.Curves`` beside it.
 """
 
 from __future__ import annotations
@@ -40,12 +46,33 @@ from services.analysis.selection import (
     select_markers,
     weights_for,
 )
+from services.analysis.assemble import indicator_sections, set_aside_section
 from services.c3d.recording import Recording
-from services.indicators import compare
+from services.indicators.comparison import (
+    coverage_warnings,
+    frame_warnings,
+    no_overlap_message,
+    reading_warnings,
+)
+from services.indicators.errors import NoOverlappingSamples
+from services.indicators.kernel import MarkerSums, marker_sums
 from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
+from services.results.curves import Curves
+from services.results.model import ComparisonResult, significant, significant_one
 
-_MEAN_CYCLE_DECIMALS: Final = 2  # mean cycles in the JSON, to 0.01 mm
+# paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
+# result schema 1. c3dsim-3: one kernel for every indicator, result schema 2
+# (compact, reasons as codes, curves beside it), numbers to 12 digits.
+ALGORITHM_VERSION: Final = "c3dsim-3"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Analysis:
+    """A comparison's result and its curves (None when it has none to store)."""
+
+    result: ComparisonResult
+    curves: Curves | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,20 +94,27 @@ def is_paper(options: ComparisonOptionsV2, reference: Recording, candidate: Reco
 
 def analyse(
     reference: Recording, candidate: Recording, options: ComparisonOptionsV2
-) -> dict[str, Any]:
-    """The comparison's result JSON (``ComparisonResult.to_dict()`` plus the analysis sections).
+) -> ComparisonResult:
+    """The comparison's result (``analyse_with_curves`` without the curves)."""
+    return analyse_with_curves(reference, candidate, options).result
+
+
+def analyse_with_curves(
+    reference: Recording, candidate: Recording, options: ComparisonOptionsV2
+) -> Analysis:
+    """The comparison's result and its curves.
 
     Raises ``NothingToCompare`` (including ``OptionsNotApplicable`` and
     ``cycles.NoCycles``) when these recordings cannot be compared so.
     """
     if is_paper(options, reference, candidate):
-        return _paper(reference, candidate, options)
+        return Analysis(_paper(reference, candidate, options), None)
 
     ref = _prepare(reference, options, "reference", None)
     cand = _prepare(candidate, options, "candidate", reference.rate_hz)
     rate = ref.recording.rate_hz if options.preprocess.resample else math.nan
 
-    sections: dict[str, Any] = {}
+    notes: list[str] = []
     detections = None
     if options.cycles.mode != "none":
         found = _detect(ref.recording, options, options.cycles.marker)
@@ -98,14 +132,18 @@ def analyse(
                 context=None if context is None else str(context),
             ),
         )
-        if detections[0].source != detections[1].source:
-            sections["cycle_sources_differ"] = True
         for role, detection in zip(("reference", "candidate"), detections, strict=True):
             if "why" in detection.detail:
-                sections.setdefault("cycle_notes", []).append(
+                notes.append(
                     f"No cycles were found in the {role} ({detection.detail['why']}); it is "
                     "compared as one movement, time-normalised from its first frame to its last."
                 )
+        if detections[0].source != detections[1].source:
+            notes.append(
+                f"The reference's cycles come from its {detections[0].source} and the "
+                f"candidate's from its {detections[1].source}: their boundaries may not mark "
+                "the same instant."
+            )
 
     selection = select_markers(ref.recording, cand.recording, options.markers)
     pairs = pair_markers(selection.reference, selection.candidate)
@@ -116,54 +154,135 @@ def analyse(
     ref_xyz = _columns(selection.reference.positions_mm, pairs.reference_columns)
     cand_xyz = _columns(selection.candidate.positions_mm, pairs.candidate_columns)
 
+    path = None
     if detections is not None:
         ref_stack, cand_stack, pairing = _cycle_pairs(ref_xyz, cand_xyz, detections, options)
+        time_section: dict[str, Any] = {"mode": "cycles"}
     else:
-        ref_aligned, cand_aligned, sections["time"] = _align_time(ref_xyz, cand_xyz, options, rate)
+        ref_aligned, cand_aligned, time_section, path = _align_time(
+            ref_xyz, cand_xyz, options, rate
+        )
         ref_stack, cand_stack, pairing = ref_aligned[None], cand_aligned[None], None
 
-    ref_stack, cand_stack, sections["space"] = _align_space(
+    ref_stack, cand_stack, space_section = _align_space(
         ref_stack, cand_stack, options, weights, per_cycle=detections is not None
     )
+    sums = measures.stack_sums(ref_stack, cand_stack)
+    g, f = ref_stack.shape[:2]
+    fields = _indicator_fields(sums, pairs, weights, reference, candidate, g * f)
+    warnings = reading_warnings(ref.recording, cand.recording)
+    warnings += fields.pop("coverage_warnings")
+    warnings += _warnings(ref, cand, options) + notes
 
-    base = _base_result(ref_stack, cand_stack, pairs, reference, candidate, ref, cand)
-    extended = measures.waveform_indicators(ref_stack, cand_stack, pairs.labels, weights)
-    result = _merge(base, extended.to_dict(), weighted=weights is not None)
-    result["options"] = options.model_dump()
-    result["preprocessing"] = _preprocessing(reference, candidate, ref, cand, options)
-    result["window"] = {
-        "reference": ref.window.to_dict(reference.rate_hz),
-        "candidate": cand.window.to_dict(candidate.rate_hz),
-    }
-    time_section = sections.get("time", {"mode": "cycles"})
-    result["alignment"] = {"time": time_section, "space": sections["space"]}
+    curves = None
+    cycles = None
     if detections is not None and pairing is not None:
-        result["cycles"] = _cycles_section(
-            ref_stack, cand_stack, detections, pairing, pairs.labels, weights, ref, cand, options
+        cycles = _cycles_section(sums, detections, pairing, weights, ref, cand, options)
+        curves = Curves(
+            labels=pairs.labels,
+            mean_cycle_reference=_nanmean(ref_stack).astype(np.float32),
+            mean_cycle_candidate=_nanmean(cand_stack).astype(np.float32),
         )
-    result["warnings"] = _warnings(result["warnings"], ref, cand, options)
-    result["warnings"].extend(sections.get("cycle_notes", []))
-    if sections.get("cycle_sources_differ") and detections is not None:
-        result["warnings"].append(
-            f"The reference's cycles come from its {detections[0].source} and the candidate's "
-            f"from its {detections[1].source}: their boundaries may not mark the same instant."
-        )
-    return result
+    elif path is not None:
+        curves = Curves(labels=pairs.labels, dtw_path=path.astype(np.int32))
+
+    result = ComparisonResult.model_validate(
+        {
+            **fields,
+            "warnings": warnings,
+            "options": options,
+            "preprocessing": _preprocessing(reference, candidate, ref, cand, options),
+            "window": {
+                "reference": ref.window.to_dict(reference.rate_hz),
+                "candidate": cand.window.to_dict(candidate.rate_hz),
+            },
+            "alignment": {"time": time_section, "space": space_section},
+            "cycles": cycles,
+            "curves": None if curves is None else curves.info(),
+        }
+    )
+    return Analysis(result, curves)
 
 
 def _paper(
     reference: Recording, candidate: Recording, options: ComparisonOptionsV2
+) -> ComparisonResult:
+    """The paper's frame-by-frame comparison: the kernel over the recordings' own arrays."""
+    pairs = pair_markers(reference, candidate)
+    n = min(reference.frames, candidate.frames)
+    sums = marker_sums(
+        reference.positions_mm,
+        candidate.positions_mm,
+        pairs.reference_columns,
+        pairs.candidate_columns,
+        n,
+    )
+    fields = _indicator_fields(sums, pairs, None, reference, candidate, n)
+    warnings = reading_warnings(reference, candidate) + frame_warnings(reference, candidate)
+    warnings += fields.pop("coverage_warnings")
+    return ComparisonResult.model_validate(
+        {
+            **fields,
+            "warnings": warnings,
+            "options": options,
+            "alignment": {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}},
+        }
+    )
+
+
+def _indicator_fields(
+    sums: MarkerSums,
+    pairs: MarkerPairs,
+    weights: np.ndarray | None,
+    reference: Recording,
+    candidate: Recording,
+    rows: int,
 ) -> dict[str, Any]:
-    found = compare(reference, candidate)
-    pairs = pair_markers(reference, candidate)  # the pairing compare made (microseconds)
-    n = found.frames_compared
-    ref_xyz = _columns(reference.positions_mm[:n], pairs.reference_columns)
-    cand_xyz = _columns(candidate.positions_mm[:n], pairs.candidate_columns)
-    extended = measures.waveform_indicators(ref_xyz[None], cand_xyz[None], pairs.labels, None)
-    result = _merge(found.to_dict(), extended.to_dict(), weighted=False)
-    result["options"] = options.model_dump()
-    result["alignment"] = {"time": {"mode": "none"}, "space": {"mode": "none"}}
-    return result
+    """The result's indicator fields (and the coverage warnings) from the kernel's sums.
+
+    ``rows``: the (frame or cycle point) rows compared, for the coverage.
+    Raises ``NoOverlappingSamples`` when no sample counts.
+    """
+    samples = int(sums.counts.sum())
+    if samples == 0:
+        raise NoOverlappingSamples(
+            no_overlap_message(reference.frames, candidate.frames, pairs.labels, rows)
+        )
+    found = measures.indicators_from_sums(sums, pairs.labels, weights)
+    sections = indicator_sections(found)
+    coverage = samples / (rows * pairs.count)
+    absent = [marker.label for marker in found.per_marker if marker.samples == 0]
+    pooled_r = sections["indicators"]["pearson"]
+    return {
+        **sections,
+        "algorithm_version": ALGORITHM_VERSION,
+        "frames_compared": rows,
+        "markers_compared": pairs.count,
+        "samples_compared": samples,
+        "coverage": significant_one(coverage),
+        "weighted": weights is not None,
+        "anticorrelated": pooled_r is not None and pooled_r < 0.0,
+        "unmatched": {
+            "reference": list(pairs.unmatched_reference),
+            "candidate": list(pairs.unmatched_candidate),
+        },
+        "set_aside": {
+            "reference": set_aside_section(reference),
+            "candidate": set_aside_section(candidate),
+        },
+        "reference": _facts(reference),
+        "candidate": _facts(candidate),
+        "coverage_warnings": coverage_warnings(coverage, absent),
+    }
+
+
+def _facts(recording: Recording) -> dict[str, Any]:
+    rate = float(recording.rate_hz)
+    return {
+        "frames": recording.frames,
+        "rate_hz": rate if math.isfinite(rate) else None,
+        "markers": recording.markers,
+    }
 
 
 def _columns(positions: np.ndarray, columns: np.ndarray) -> np.ndarray:
@@ -256,18 +375,19 @@ def _detect_cycles(
 
 def _align_time(
     ref: np.ndarray, cand: np.ndarray, options: ComparisonOptionsV2, rate: float
-) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any], np.ndarray | None]:
+    """Both aligned in time, the alignment's section, and the DTW path (None unless DTW)."""
     mode = options.time.mode
     if mode == "none":
         n = min(len(ref), len(cand))
-        return ref[:n], cand[:n], {"mode": "none", "frames": n}
+        return ref[:n], cand[:n], {"mode": "none", "frames": n}, None
     if mode == "lag":
         max_lag = None
         if options.time.max_lag_s is not None:
             max_lag = max(1, round(options.time.max_lag_s * _finite(rate)))
         found = timing.find_lag(ref, cand, max_lag)
         ref_part, cand_part = timing.overlap(ref, cand, found.lag_frames)
-        return ref_part, cand_part, {"mode": "lag", **found.to_dict(_finite(rate))}
+        return ref_part, cand_part, {"mode": "lag", **found.to_dict(_finite(rate))}, None
     window = None
     if options.time.dtw_window_s is not None:
         window = max(1, round(options.time.dtw_window_s * _finite(rate)))
@@ -276,7 +396,8 @@ def _align_time(
     # are computed on the data as they are, along that path.
     warped = timing.dtw(_bridged(ref), _bridged(cand), window)
     ref_part, cand_part = timing.warp(ref, cand, warped.path)
-    return ref_part, cand_part, {"mode": "dtw", **warped.to_dict(_finite(rate))}
+    section = {"mode": "dtw", **warped.to_dict(_finite(rate))}
+    return ref_part, cand_part, section, warped.path
 
 
 def _bridged(positions: np.ndarray) -> np.ndarray:
@@ -379,90 +500,6 @@ def _list(values: np.ndarray) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in np.asarray(values).ravel()]
 
 
-def _base_result(
-    ref_stack: np.ndarray,
-    cand_stack: np.ndarray,
-    pairs: MarkerPairs,
-    reference: Recording,
-    candidate: Recording,
-    ref: _Prepared,
-    cand: _Prepared,
-) -> dict[str, Any]:
-    """The paper's indicators on the aligned samples, by the same kernel as ``compare``."""
-    g, f, m, _ = ref_stack.shape
-    keys = tuple(f"m{i}" for i in range(m))
-    aligned = [
-        Recording(
-            positions_mm=np.ascontiguousarray(stack.reshape(g * f, m, 3)),
-            labels=pairs.labels,
-            match_keys=keys,
-            rate_hz=source.recording.rate_hz,
-            first_frame=1,
-            units="mm",
-            warnings=source.recording.warnings,
-        )
-        for stack, source in ((ref_stack, ref), (cand_stack, cand))
-    ]
-    result = compare(aligned[0], aligned[1]).to_dict()
-    result["unmatched"] = {
-        "reference": list(pairs.unmatched_reference),
-        "candidate": list(pairs.unmatched_candidate),
-    }
-    result["set_aside"] = {
-        "reference": [{"label": p.label, "reason": p.reason} for p in reference.set_aside],
-        "candidate": [{"label": p.label, "reason": p.reason} for p in candidate.set_aside],
-    }
-    for role, recording in (("reference", reference), ("candidate", candidate)):
-        rate = float(recording.rate_hz)
-        result[role] = {
-            "frames": recording.frames,
-            "rate_hz": rate if math.isfinite(rate) else None,
-            "markers": recording.markers,
-        }
-    return result
-
-
-_EXTRA_POOLED: Final = ("mae", "rmse_pct_rom", "cmc", "linear_fit")
-
-
-def _merge(base: dict[str, Any], extended: dict[str, Any], *, weighted: bool) -> dict[str, Any]:
-    """The paper's result with the fuller indicators added beside its own, entry by entry."""
-    pooled = extended["pooled"]
-    base["indicators"].update({key: pooled[key] for key in _EXTRA_POOLED})
-    if weighted:
-        # The kernel knows no weights; the weighted pooled figures come from measures.
-        base["indicators"].update({key: pooled[key] for key in ("pearson", "mse", "rmse")})
-        base["weighted"] = True
-    for axis, values in extended["per_axis"].items():
-        base["per_axis"][axis].update({key: values[key] for key in _EXTRA_POOLED})
-    for entry, more in zip(base["per_marker"], extended["per_marker"], strict=True):
-        for key in _EXTRA_POOLED:
-            entry[key] = more[key]
-        for axis, values in more["per_axis"].items():
-            entry["per_axis"][axis].update({key: values[key] for key in _EXTRA_POOLED})
-        _add_reasons(entry, more.get("undefined") or {}, weighted=False)
-    _add_reasons(base, extended.get("undefined") or {}, weighted=weighted)
-    base["mirror"] = extended["mirror"]
-    return base
-
-
-_PAPER: Final = ("pearson", "mse", "rmse")
-
-
-def _add_reasons(entry: dict[str, Any], reasons: dict[str, str], *, weighted: bool) -> None:
-    """Why the fuller indicators are null, beside the kernel's own reasons (kept as they are,
-    unless weights replaced the kernel's pooled figures)."""
-    found = dict(entry.get("undefined") or {})
-    for path, reason in reasons.items():
-        path = path.removeprefix("pooled.")
-        replaceable = weighted and path in _PAPER
-        if path.rsplit(".", 1)[-1] in _PAPER and not replaceable:
-            continue
-        found[path] = reason
-    if found:
-        entry["undefined"] = found
-
-
 def _preprocessing(
     reference: Recording,
     candidate: Recording,
@@ -491,36 +528,46 @@ def _preprocessing(
 
 
 def _cycles_section(
-    ref_stack: np.ndarray,
-    cand_stack: np.ndarray,
+    sums: MarkerSums,
     detections: tuple[cycle_detection.CycleDetection, cycle_detection.CycleDetection],
     pairing: _Pairing,
-    labels: tuple[str, ...],
     weights: np.ndarray | None,
     ref: _Prepared,
     cand: _Prepared,
     options: ComparisonOptionsV2,
 ) -> dict[str, Any]:
+    """Each cycle pair's pooled indicators (from the same kernel call's per-cycle sums)."""
+    pooled = measures.per_cycle_pooled(sums, weights)
+    numbers = significant(
+        np.array([[c.pearson, c.mse, c.rmse, c.mae] for c in pooled], dtype=float).reshape(-1, 4)
+    )
     per_cycle: list[dict[str, Any]] = []
     for g, (r_index, c_index) in enumerate(
         zip(pairing.reference_cycles, pairing.candidate_cycles, strict=True)
     ):
-        entry: dict[str, Any] = {
-            "index": g,
-            "reference_cycle": None if r_index < 0 else r_index,
-            "candidate_cycle": c_index,
-        }
-        entry.update(measures.pooled_only(ref_stack[g], cand_stack[g], weights))
-        per_cycle.append(entry)
+        r, mse, rmse, mae = numbers[4 * g : 4 * g + 4]
+        per_cycle.append(
+            {
+                "index": g,
+                "reference_cycle": None if r_index < 0 else r_index,
+                "candidate_cycle": c_index,
+                "pearson": r,
+                "mse": mse,
+                "rmse": rmse,
+                "mae": mae,
+                "samples": pooled[g].samples,
+                "undefined": dict(pooled[g].undefined),
+            }
+        )
     summary: dict[str, Any] = {}
     for key in ("pearson", "mse", "rmse", "mae"):
-        values = np.array([e[key] for e in per_cycle if e.get(key) is not None], dtype=float)
+        values = np.array([e[key] for e in per_cycle if e[key] is not None], dtype=float)
         summary[key] = {
-            "mean": float(values.mean()) if len(values) else None,
-            "sd": float(values.std(ddof=1)) if len(values) > 1 else None,
+            "mean": significant_one(float(values.mean())) if len(values) else None,
+            "sd": significant_one(float(values.std(ddof=1))) if len(values) > 1 else None,
             "cycles": len(values),
         }
-    ranked = [e for e in per_cycle if e.get("pearson") is not None]
+    ranked = [e for e in per_cycle if e["pearson"] is not None]
     ranked.sort(key=lambda e: (-e["pearson"], e["rmse"] if e["rmse"] is not None else math.inf))
     return {
         "pairing": pairing.kind,
@@ -531,29 +578,12 @@ def _cycles_section(
         "summary": summary,
         "most_similar": ranked[0]["index"] if ranked else None,
         "least_similar": ranked[-1]["index"] if ranked else None,
-        "mean_cycle": {
-            # After spatial alignment: what was compared, ready to overlay.
-            "reference": _mean_cycle(ref_stack, labels),
-            "candidate": _mean_cycle(cand_stack, labels),
-        },
     }
 
 
-def _mean_cycle(stack: np.ndarray, labels: tuple[str, ...]) -> dict[str, list[list[float | None]]]:
-    mean = np.round(_nanmean(stack), _MEAN_CYCLE_DECIMALS)
-    return {
-        label: [[float(v) if math.isfinite(v) else None for v in point] for point in mean[:, m]]
-        for m, label in enumerate(labels)
-    }
-
-
-def _warnings(
-    found: list[str], ref: _Prepared, cand: _Prepared, options: ComparisonOptionsV2
-) -> list[str]:
-    # The kernel's own frame/rate warnings describe the aligned stacks, not the files.
-    warnings = [
-        w for w in found if not w.startswith(("The point rates differ", "The reference has"))
-    ]
+def _warnings(ref: _Prepared, cand: _Prepared, options: ComparisonOptionsV2) -> list[str]:
+    """The rate and frame warnings of the recordings as compared (after preprocessing)."""
+    warnings = []
     ref_rate, cand_rate = ref.recording.rate_hz, cand.recording.rate_hz
     if not math.isclose(ref_rate, cand_rate, rel_tol=1e-6):
         warnings.append(

@@ -22,7 +22,7 @@ from services.c3d.recording import Recording
 from services.indicators.breakdown import breakdown
 from services.indicators.errors import NoOverlappingSamples
 from services.indicators.kernel import marker_sums
-from services.indicators.matching import MarkerPairs, pair_markers, quoted_labels
+from services.indicators.matching import pair_markers, quoted_labels
 from services.indicators.result import ComparisonResult, RecordingFacts
 
 LOW_COVERAGE = 0.5  # below this share of counted samples, the result says so
@@ -49,7 +49,9 @@ def compare(reference: Recording, candidate: Recording) -> ComparisonResult:
     )
     samples = int(sums.counts.sum())
     if samples == 0:
-        raise NoOverlappingSamples(_no_overlap_message(reference, candidate, pairs, n))
+        raise NoOverlappingSamples(
+            no_overlap_message(reference.frames, candidate.frames, pairs.labels, n)
+        )
     found = breakdown(sums, pairs.labels)
     coverage = samples / (n * pairs.count)
     absent = [p.label for p in found.per_marker if p.frames == 0]
@@ -97,9 +99,19 @@ def _facts(recording: Recording) -> RecordingFacts:
 def _warnings(
     reference: Recording, candidate: Recording, coverage: float, absent: list[str]
 ) -> tuple[str, ...]:
-    # What was assumed while reading either file bears on the numbers too.
+    found = reading_warnings(reference, candidate) + frame_warnings(reference, candidate)
+    return tuple(found + coverage_warnings(coverage, absent))
+
+
+def reading_warnings(reference: Recording, candidate: Recording) -> list[str]:
+    """What was assumed while reading either file: it bears on the numbers too."""
     found = [f"reference: {w}" for w in reference.warnings]
-    found += [f"candidate: {w}" for w in candidate.warnings]
+    return found + [f"candidate: {w}" for w in candidate.warnings]
+
+
+def frame_warnings(reference: Recording, candidate: Recording) -> list[str]:
+    """Frames paired index by index at different rates, or frames left over."""
+    found = []
     ref_rate, cand_rate = float(reference.rate_hz), float(candidate.rate_hz)
     if not math.isclose(ref_rate, cand_rate, rel_tol=1e-6):
         found.append(
@@ -113,6 +125,12 @@ def _warnings(
             f"The reference has {reference.frames} frames and the candidate {candidate.frames}: "
             f"the last {dropped} frames of the {longer} were not compared."
         )
+    return found
+
+
+def coverage_warnings(coverage: float, absent: list[str]) -> list[str]:
+    """Few samples present in both, or shared markers never present together."""
+    found = []
     if coverage < LOW_COVERAGE:
         found.append(
             f"Only {coverage:.0%} of the (frame, marker) samples are present in both "
@@ -123,17 +141,18 @@ def _warnings(
             f"{len(absent)} shared marker(s) never present in the same frame of both recordings, "
             f"so in no indicator: {', '.join(absent)}."
         )
-    return tuple(found)
+    return found
 
 
-def _no_overlap_message(
-    reference: Recording, candidate: Recording, pairs: MarkerPairs, n: int
+def no_overlap_message(
+    reference_frames: int, candidate_frames: int, labels: tuple[str, ...], n: int
 ) -> str:
+    """Why ``NoOverlappingSamples``: no frame at all, or no sample present in both."""
     if n == 0:
-        empty = "reference" if reference.frames == 0 else "candidate"
+        empty = "reference" if reference_frames == 0 else "candidate"
         return f"Nothing to compare: the {empty} has no frames."
     return (
-        f"The {pairs.count} markers the recordings share ({quoted_labels(pairs.labels)}) "
+        f"The {len(labels)} markers the recordings share ({quoted_labels(labels)}) "
         f"are never present in the same frame of both: over the {n} frames compared, "
         "every sample is missing from one recording or the other."
     )

@@ -7,6 +7,12 @@ three coordinates of the marker are finite in both recordings (N_j such frames):
 * pass 2, around the means ``m_x = S_x / N_j``, ``m_y = S_y / N_j``:
   ``C_xy = Σ (x - m_x)(y - m_y)``, ``C_xx = Σ (x - m_x)²``, ``C_yy = Σ (y - m_y)²``.
 
+Beside them, for the fuller indicators (``services.analysis.measures``):
+``A = Σ |x - y|``, the reference's range ``max x - min x``, and the same sums
+per cycle when the n frames are G cycles of n / G frames each (centred on each
+cycle's own means). One kernel for every indicator: the paper's numbers and
+the fuller ones are read from the same sums of the same samples.
+
 Two passes, not ``Σxy - N m_x m_y``: that one-pass form loses every digit to
 cancellation on a marker that barely moves far from the origin.
 
@@ -32,15 +38,29 @@ _FLOOR_MARGIN = 4.0
 
 @dataclass(frozen=True, slots=True, eq=False)
 class MarkerSums:
-    """The sums of the matched markers that the indicators need, in mm².
+    """The sums of the matched markers that every indicator needs, in mm and mm².
 
     ``counts``: ``(matched,)`` int64, N_j. ``sums_mm2``: ``(4, matched, 3)``, the
     (marker, axis) sums E, C_xy, C_xx, C_yy stacked in that order, so that every
-    level of the breakdown can be summed from them in one call.
+    level of the breakdown can be summed from them in one call. ``abs_diff_mm``:
+    ``(matched, 3)`` A = Σ |x - y|; ``rom_mm``: the reference's max - min over the
+    counted frames (0 where none counts); ``means_mm``: ``(matched, 6)`` m_x (3
+    axes) then m_y (0 where none counts).
+
+    Per cycle (the frames cut into ``cycles`` equal runs, in order): ``cycle_counts``
+    ``(G, matched)`` F_g; ``cycle_sums_mm2`` ``(5, G, matched, 3)``: E_g, A_g and the
+    sums C_xy,g, C_xx,g, C_yy,g centred on the cycle's own means; ``cycle_means_mm``
+    ``(G, matched, 6)``. With one cycle these are the whole-run sums.
     """
 
     counts: np.ndarray  # (matched,) N_j
     sums_mm2: np.ndarray  # (4, matched, 3): E, C_xy, C_xx, C_yy
+    abs_diff_mm: np.ndarray  # (matched, 3): A
+    rom_mm: np.ndarray  # (matched, 3)
+    means_mm: np.ndarray  # (matched, 6)
+    cycle_counts: np.ndarray  # (G, matched)
+    cycle_sums_mm2: np.ndarray  # (5, G, matched, 3): E_g, A_g, C_xy,g, C_xx,g, C_yy,g
+    cycle_means_mm: np.ndarray  # (G, matched, 6)
 
 
 def _all_finite(x0: float, x1: float, x2: float, y0: float, y1: float, y2: float) -> bool:
@@ -70,10 +90,16 @@ _flat_floor_jit: Callable[..., float] = njit(inline="always")(_flat_floor)
 
 
 def _never_moves(
-    positions_mm: np.ndarray, column: int, axis: int, counted: np.ndarray, j: int, frames: int
+    positions_mm: np.ndarray,
+    column: int,
+    axis: int,
+    counted: np.ndarray,
+    j: int,
+    start: int,
+    stop: int,
 ) -> bool:
     first = np.nan
-    for f in range(frames):
+    for f in range(start, stop):
         if counted[f, j]:
             value = positions_mm[f, column, axis]
             if first != first:
@@ -87,10 +113,18 @@ _never_moves_jit: Callable[..., bool] = njit(inline="always")(_never_moves)
 
 
 def _two_pass_sums(
-    x_mm: np.ndarray, y_mm: np.ndarray, x_columns: np.ndarray, y_columns: np.ndarray, frames: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Compiled body of ``marker_sums``: returns counts ``(m,)`` and sums ``(4, m, 3)``."""
+    x_mm: np.ndarray,
+    y_mm: np.ndarray,
+    x_columns: np.ndarray,
+    y_columns: np.ndarray,
+    frames: int,
+    cycles: int,
+) -> tuple[np.ndarray, ...]:
+    """Compiled body of ``marker_sums``: the arrays of ``MarkerSums``, in its field order."""
     m = x_columns.shape[0]
+    g_count = max(cycles, 1)
+    per = frames // g_count  # frames per cycle
+    split = g_count > 1
     counts = np.zeros(m, np.int64)
     # Pass 2 reads pass 1's verdict (150 kB at 3000 x 50) instead of testing
     # six values again, and branches on it: measured faster than a branch-free
@@ -99,7 +133,17 @@ def _two_pass_sums(
     # Accumulators side by side per marker, [S_x | S_y | E] then [C_xy | C_xx | C_yy]
     # (three axes each): one marker's nine sums share a cache line or two.
     raw = np.zeros((m, 9))
+    # [A | max x | min x]: beside the paper's sums, never mixed into them.
+    extra = np.zeros((m, 9))
+    for j in range(m):
+        for a in range(3):
+            extra[j, 3 + a] = -np.inf
+            extra[j, 6 + a] = np.inf
+    cycle_counts = np.zeros((g_count, m), np.int64)
+    # Per cycle [S_x | S_y | E | A], filled only when there is more than one cycle.
+    cycle_raw = np.zeros((g_count if split else 1, m, 12))
     for f in range(frames):
+        g = f // per if split else 0
         for j in range(m):
             cx = x_columns[j]
             cy = y_columns[j]
@@ -125,15 +169,47 @@ def _two_pass_sums(
                 raw[j, 6] += d0 * d0
                 raw[j, 7] += d1 * d1
                 raw[j, 8] += d2 * d2
+                extra[j, 0] += abs(d0)
+                extra[j, 1] += abs(d1)
+                extra[j, 2] += abs(d2)
+                extra[j, 3] = max(extra[j, 3], x0)
+                extra[j, 4] = max(extra[j, 4], x1)
+                extra[j, 5] = max(extra[j, 5], x2)
+                extra[j, 6] = min(extra[j, 6], x0)
+                extra[j, 7] = min(extra[j, 7], x1)
+                extra[j, 8] = min(extra[j, 8], x2)
+                if split:
+                    cycle_counts[g, j] += 1
+                    cycle_raw[g, j, 0] += x0
+                    cycle_raw[g, j, 1] += x1
+                    cycle_raw[g, j, 2] += x2
+                    cycle_raw[g, j, 3] += y0
+                    cycle_raw[g, j, 4] += y1
+                    cycle_raw[g, j, 5] += y2
+                    cycle_raw[g, j, 6] += d0 * d0
+                    cycle_raw[g, j, 7] += d1 * d1
+                    cycle_raw[g, j, 8] += d2 * d2
+                    cycle_raw[g, j, 9] += abs(d0)
+                    cycle_raw[g, j, 10] += abs(d1)
+                    cycle_raw[g, j, 11] += abs(d2)
 
     mean = np.zeros((m, 6))
     for j in range(m):
         if counts[j] > 0:
             for k in range(6):
                 mean[j, k] = raw[j, k] / counts[j]
+    cycle_mean = np.zeros((g_count, m, 6))
+    if split:
+        for g in range(g_count):
+            for j in range(m):
+                if cycle_counts[g, j] > 0:
+                    for k in range(6):
+                        cycle_mean[g, j, k] = cycle_raw[g, j, k] / cycle_counts[g, j]
 
     centred = np.zeros((m, 9))
+    cycle_centred = np.zeros((g_count if split else 1, m, 9))
     for f in range(frames):
+        g = f // per if split else 0
         for j in range(m):
             if counted[f, j]:
                 cx = x_columns[j]
@@ -153,6 +229,13 @@ def _two_pass_sums(
                 centred[j, 6] += q0 * q0
                 centred[j, 7] += q1 * q1
                 centred[j, 8] += q2 * q2
+                if split:
+                    for a in range(3):
+                        p = x_mm[f, cx, a] - cycle_mean[g, j, a]
+                        q = y_mm[f, cy, a] - cycle_mean[g, j, 3 + a]
+                        cycle_centred[g, j, a] += p * q
+                        cycle_centred[g, j, 3 + a] += p * p
+                        cycle_centred[g, j, 6 + a] += q * q
 
     # A marker axis that never moves has centred sums of pure rounding (the
     # mean of N equal values need not be that value), which would turn its
@@ -163,27 +246,72 @@ def _two_pass_sums(
             continue
         for a in range(3):
             if centred[j, 3 + a] <= _flat_floor_jit(counts[j], mean[j, a]) and _never_moves_jit(
-                x_mm, x_columns[j], a, counted, j, frames
+                x_mm, x_columns[j], a, counted, j, 0, frames
             ):
                 centred[j, a] = 0.0
                 centred[j, 3 + a] = 0.0
             if centred[j, 6 + a] <= _flat_floor_jit(counts[j], mean[j, 3 + a]) and _never_moves_jit(
-                y_mm, y_columns[j], a, counted, j, frames
+                y_mm, y_columns[j], a, counted, j, 0, frames
             ):
                 centred[j, a] = 0.0
                 centred[j, 6 + a] = 0.0
+    if split:
+        for g in range(g_count):
+            start = g * per
+            for j in range(m):
+                n = cycle_counts[g, j]
+                if n == 0:
+                    continue
+                for a in range(3):
+                    if cycle_centred[g, j, 3 + a] <= _flat_floor_jit(
+                        n, cycle_mean[g, j, a]
+                    ) and _never_moves_jit(x_mm, x_columns[j], a, counted, j, start, start + per):
+                        cycle_centred[g, j, a] = 0.0
+                        cycle_centred[g, j, 3 + a] = 0.0
+                    if cycle_centred[g, j, 6 + a] <= _flat_floor_jit(
+                        n, cycle_mean[g, j, 3 + a]
+                    ) and _never_moves_jit(y_mm, y_columns[j], a, counted, j, start, start + per):
+                        cycle_centred[g, j, a] = 0.0
+                        cycle_centred[g, j, 6 + a] = 0.0
 
     sums = np.empty((4, m, 3))
+    abs_diff = np.empty((m, 3))
+    rom = np.zeros((m, 3))
+    cycle_sums = np.empty((5, g_count, m, 3))
     for j in range(m):
         for a in range(3):
             sums[0, j, a] = raw[j, 6 + a]
             sums[1, j, a] = centred[j, a]
             sums[2, j, a] = centred[j, 3 + a]
             sums[3, j, a] = centred[j, 6 + a]
-    return counts, sums
+            abs_diff[j, a] = extra[j, a]
+            if counts[j] > 0:
+                rom[j, a] = extra[j, 3 + a] - extra[j, 6 + a]
+    if split:
+        for g in range(g_count):
+            for j in range(m):
+                for a in range(3):
+                    cycle_sums[0, g, j, a] = cycle_raw[g, j, 6 + a]
+                    cycle_sums[1, g, j, a] = cycle_raw[g, j, 9 + a]
+                    cycle_sums[2, g, j, a] = cycle_centred[g, j, a]
+                    cycle_sums[3, g, j, a] = cycle_centred[g, j, 3 + a]
+                    cycle_sums[4, g, j, a] = cycle_centred[g, j, 6 + a]
+    else:
+        # One cycle: its sums are the whole run's (the same numbers, not recomputed).
+        for j in range(m):
+            cycle_counts[0, j] = counts[j]
+            for k in range(6):
+                cycle_mean[0, j, k] = mean[j, k]
+            for a in range(3):
+                cycle_sums[0, 0, j, a] = sums[0, j, a]
+                cycle_sums[1, 0, j, a] = abs_diff[j, a]
+                cycle_sums[2, 0, j, a] = sums[1, j, a]
+                cycle_sums[3, 0, j, a] = sums[2, j, a]
+                cycle_sums[4, 0, j, a] = sums[3, j, a]
+    return counts, sums, abs_diff, rom, mean, cycle_counts, cycle_sums, cycle_mean
 
 
-_two_pass_sums_jit: Callable[..., tuple[np.ndarray, np.ndarray]] = njit(
+_two_pass_sums_jit: Callable[..., tuple[np.ndarray, ...]] = njit(
     cache=True, nogil=True, error_model="numpy"
 )(_two_pass_sums)
 
@@ -202,6 +330,7 @@ def marker_sums(
     x_columns: np.ndarray,
     y_columns: np.ndarray,
     frames: int,
+    cycles: int = 1,
 ) -> MarkerSums:
     """The sums of the module docstring for the column pairs ``(x_columns[j], y_columns[j])``.
 
@@ -209,20 +338,24 @@ def marker_sums(
     mm, NaN = missing; any layout (copied to C order only if not in it).
     ``x_columns``, ``y_columns``: ``(matched,)`` ``uintp`` column indices.
     ``frames``: n, compared index by index from 0; at most both arrays' frames.
+    ``cycles``: G >= 1, the n frames cut into G runs of n / G frames (n a multiple of G),
+    each summed on its own as well (the per-cycle fields).
     """
     x_mm, y_mm = kernel_input(x_mm), kernel_input(y_mm)
     if frames > x_mm.shape[0] or frames > y_mm.shape[0] or frames < 0:
         raise ValueError(f"cannot compare {frames} frames of {x_mm.shape[0]} and {y_mm.shape[0]}")
+    if cycles < 1 or frames % cycles:
+        raise ValueError(f"{frames} frames do not cut into {cycles} equal cycles")
     if x_columns.shape != y_columns.shape:
         raise ValueError("x_columns and y_columns must pair up one to one")
     if x_columns.size and (
         int(x_columns.max()) >= x_mm.shape[1] or int(y_columns.max()) >= y_mm.shape[1]
     ):
         raise ValueError("a column index is outside the positions array")
-    counts, sums = _two_pass_sums_jit(
-        x_mm, y_mm, _as_columns(x_columns), _as_columns(y_columns), int(frames)
+    found = _two_pass_sums_jit(
+        x_mm, y_mm, _as_columns(x_columns), _as_columns(y_columns), int(frames), int(cycles)
     )
-    return MarkerSums(counts=counts, sums_mm2=sums)
+    return MarkerSums(*found)
 
 
 def _as_columns(columns: np.ndarray) -> np.ndarray:
@@ -241,5 +374,5 @@ def warm_up() -> float:
     started = time.perf_counter()
     tiny = np.zeros((2, 1, 3))
     columns = np.zeros(1, dtype=np.uintp)
-    _two_pass_sums_jit(tiny, tiny, columns, columns, 2)
+    _two_pass_sums_jit(tiny, tiny, columns, columns, 2, 1)
     return time.perf_counter() - started

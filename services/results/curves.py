@@ -1,0 +1,121 @@
+"""The curves of a comparison: the bulky arrays kept out of the result JSON.
+
+Each recording's mean cycle per marker (cycles mode, after spatial alignment:
+what was compared) and the full DTW path. Stored once per result as an
+``.npz`` (``numpy.savez``, no pickles; float32 coordinates, plenty for
+0.01 mm) under ``curves_key(comparison_id, algorithm_version)``; served by
+``GET /v1/comparisons/{id}/curves`` as JSON, or as the stored bytes with
+``?format=npz``.
+"""
+
+from __future__ import annotations
+
+import io
+import uuid
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+
+from services.results.model import CurvesInfo
+
+FORMAT_VERSION: Final = 1
+_JSON_DECIMALS: Final = 2  # mm: the float32 blob holds 0.01 mm at a few metres
+
+
+class CurvesFormatError(ValueError):
+    """Bytes that are not a curves blob this version reads."""
+
+
+def curves_key(comparison_id: uuid.UUID, algorithm_version: str) -> str:
+    """Where the curves of one result are stored: one blob per comparison and algorithm."""
+    return f"curves/{comparison_id}/{algorithm_version}.npz"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Curves:
+    """``mean_cycle_*``: ``(points, M, 3)`` float32 mm, NaN = no cycle had the sample,
+    markers as ``labels`` (the result's ``per_marker`` order); ``dtw_path``: ``(L, 2)``
+    int32, (reference frame, candidate frame) pairs from the windows' first frames."""
+
+    labels: tuple[str, ...]
+    mean_cycle_reference: np.ndarray | None = None
+    mean_cycle_candidate: np.ndarray | None = None
+    dtw_path: np.ndarray | None = None
+
+    @property
+    def empty(self) -> bool:
+        return self.mean_cycle_reference is None and self.dtw_path is None
+
+    def info(self) -> CurvesInfo:
+        return CurvesInfo(
+            mean_cycle=self.mean_cycle_reference is not None, dtw_path=self.dtw_path is not None
+        )
+
+    def to_bytes(self) -> bytes:
+        arrays: dict[str, np.ndarray] = {
+            "format_version": np.array([FORMAT_VERSION], dtype=np.int32),
+            "labels": np.array(self.labels, dtype=np.str_),
+        }
+        if self.mean_cycle_reference is not None and self.mean_cycle_candidate is not None:
+            arrays["mean_cycle_reference"] = self.mean_cycle_reference.astype(np.float32)
+            arrays["mean_cycle_candidate"] = self.mean_cycle_candidate.astype(np.float32)
+        if self.dtw_path is not None:
+            arrays["dtw_path"] = self.dtw_path.astype(np.int32)
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Curves:
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as found:
+                version = int(found["format_version"][0])
+                if version != FORMAT_VERSION:
+                    raise CurvesFormatError(f"curves format {version}, not {FORMAT_VERSION}")
+                names = set(found.files)
+                return cls(
+                    labels=tuple(str(label) for label in found["labels"]),
+                    mean_cycle_reference=found["mean_cycle_reference"]
+                    if "mean_cycle_reference" in names
+                    else None,
+                    mean_cycle_candidate=found["mean_cycle_candidate"]
+                    if "mean_cycle_candidate" in names
+                    else None,
+                    dtw_path=found["dtw_path"] if "dtw_path" in names else None,
+                )
+        except (OSError, KeyError, ValueError) as exc:
+            if isinstance(exc, CurvesFormatError):
+                raise
+            raise CurvesFormatError(f"not a curves blob: {exc}") from None
+
+    def mean_cycle(self, role: str, label: str) -> np.ndarray | None:
+        """``(points, 3)`` float64 of one marker's mean cycle in one recording, or None."""
+        stack = self.mean_cycle_reference if role == "reference" else self.mean_cycle_candidate
+        if stack is None or label not in self.labels:
+            return None
+        return np.asarray(stack[:, self.labels.index(label)], dtype=np.float64)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON form served by the curves endpoint (coordinates to 0.01 mm, NaN as null)."""
+        found: dict[str, Any] = {"labels": list(self.labels), "mean_cycle": None, "dtw_path": None}
+        if self.mean_cycle_reference is not None and self.mean_cycle_candidate is not None:
+            found["mean_cycle"] = {
+                "points": int(self.mean_cycle_reference.shape[0]),
+                "reference": _by_label(self.mean_cycle_reference, self.labels),
+                "candidate": _by_label(self.mean_cycle_candidate, self.labels),
+            }
+        if self.dtw_path is not None:
+            found["dtw_path"] = {
+                "reference_frames": self.dtw_path[:, 0].tolist(),
+                "candidate_frames": self.dtw_path[:, 1].tolist(),
+            }
+        return found
+
+
+def _by_label(stack: np.ndarray, labels: tuple[str, ...]) -> dict[str, list[list[float | None]]]:
+    rounded = np.round(stack.astype(np.float64), _JSON_DECIMALS)
+    return {
+        label: [[v if v == v else None for v in point] for point in rounded[:, m].tolist()]
+        for m, label in enumerate(labels)
+    }

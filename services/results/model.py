@@ -1,0 +1,421 @@
+"""What a comparison returns: the one definition of the result (schema 2).
+
+The pipeline (``services.analysis.pipeline.analyse``) builds a ``ComparisonResult``;
+the worker stores ``to_json()`` in ``comparison_results.result``; the API serves
+that JSON as stored; the report, the CLI, the client and the webhooks read its
+fields; OpenAPI describes it from ``ComparisonResult.model_json_schema()``.
+
+Compact by design: the result carries the numbers (pooled, per axis, per
+marker, per cycle) and nothing per frame. Curves (each recording's mean cycle
+per marker, the DTW path) are a float32 blob beside it
+(``services.results.curves``), served by ``GET /v1/comparisons/{id}/curves``.
+Within a marker, ``per_axis`` holds each indicator as ``[x, y, z]``; numbers
+are kept to 12 significant digits (``significant``). Why a value is null is a
+short ``Reason`` code, keyed by the value's path (``"cmc"``,
+``"per_axis.y.cmc"``; top level: ``"pooled.cmc"``...), with the prose in
+the README.
+
+Schema 1 (algorithm ``c3dsim-2`` and ``paper-1``, stored before) stays as it
+was stored and is served so; ``services.results.legacy`` reads it into this
+model for the report and the CLI.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from typing import Annotated, Any, Final, Generic, Literal, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.options import ComparisonOptionsV2
+
+SCHEMA_VERSION: Final = 2
+SIGNIFICANT_DIGITS: Final = 12
+AXES: Final = ("x", "y", "z")
+
+
+class Reason(StrEnum):
+    """Why an indicator is null (the README's table gives each one's prose)."""
+
+    NO_SAMPLES = "no_samples"  # no sample counts (marker never present in both; weight 0)
+    ONE_SAMPLE = "one_sample"  # 1 sample: a correlation needs 2
+    REFERENCE_STILL = "reference_still"  # the reference does not move (zero variance)
+    CANDIDATE_STILL = "candidate_still"  # the candidate does not move
+    BOTH_STILL = "both_still"  # neither moves
+    NO_RANGE = "no_range"  # the reference's range of motion is 0 (RMSE %ROM)
+    NO_CYCLE_VARIANCE = "no_cycle_variance"  # CMC: neither varies within a cycle
+    COMPLEX = "complex"  # CMC: between-recording variance exceeds the total
+    NONE_DEFINED = "none_defined"  # a mean over channels none of which is defined
+    OVERFLOW = "overflow"  # the sums overflow float64
+
+
+Num = float | None
+T = TypeVar("T")
+Undefined = dict[str, Reason]
+
+
+class _Model(BaseModel):
+    # Extra fields are ignored, not refused: a reader of an older version
+    # keeps reading a newer result.
+    model_config = ConfigDict(frozen=True, extra="ignore")
+
+
+class LinearFit(_Model):
+    """Candidate against reference, y = a1 x + a0: amplitude ratio, offset (mm), R² of shape."""
+
+    a1: Num = None
+    a0: Num = Field(default=None, description="mm")
+    r2: Num = None
+
+
+class Indicators(_Model):
+    """Every indicator of one level (pooled, one axis, one marker)."""
+
+    pearson: Num = None
+    mse: Num = Field(default=None, description="mm²")
+    rmse: Num = Field(default=None, description="mm")
+    mae: Num = Field(default=None, description="mm")
+    rmse_pct_rom: Num = Field(default=None, description="% of the reference's range of motion")
+    cmc: Num = None
+    linear_fit: LinearFit = LinearFit()
+
+
+class PooledIndicators(Indicators):
+    cmc_undefined_channels: int = Field(
+        default=0, description="channels of markers with weight > 0 whose CMC is null"
+    )
+
+
+XYZ = Annotated[list[Num], Field(min_length=3, max_length=3, description="[x, y, z]")]
+
+
+class AxisLinearFit(_Model):
+    a1: XYZ
+    a0: XYZ
+    r2: XYZ
+
+
+class AxisSeries(_Model):
+    """One marker's indicators per axis, each ``[x, y, z]`` (its RMSE is sqrt(mse))."""
+
+    pearson: XYZ
+    mse: XYZ
+    mae: XYZ
+    rmse_pct_rom: XYZ
+    cmc: XYZ
+    linear_fit: AxisLinearFit
+
+
+class MarkerResult(_Model):
+    """One paired marker: its indicators over its 3 axes, and per axis."""
+
+    label: str
+    frames: int = Field(description="samples (frames, or cycle points) counted for this marker")
+    pearson: Num = None
+    mse: Num = Field(default=None, description="mm²")
+    rmse: Num = Field(default=None, description="mm")
+    mae: Num = Field(default=None, description="mm")
+    rmse_pct_rom: Num = None
+    cmc: Num = None
+    linear_fit: LinearFit = LinearFit()
+    per_axis: AxisSeries
+    undefined: Undefined = Field(default_factory=dict)
+
+
+class PerAxis(_Model):
+    """Every marker pooled, one axis at a time."""
+
+    x: Indicators
+    y: Indicators
+    z: Indicators
+
+    def axis(self, name: str) -> Indicators:
+        return {"x": self.x, "y": self.y, "z": self.z}[name]
+
+
+class Mirror(_Model):
+    """The pooled r with the candidate's x, y or z negated, against the plain pooled r."""
+
+    pearson: Num = None
+    reflected: dict[Literal["x", "y", "z"], Num]
+    best_axis: Literal["x", "y", "z"] | None = None
+    suspected: bool = False
+
+
+class Sides(_Model, Generic[T]):
+    reference: T
+    candidate: T
+
+
+class RecordingFacts(_Model):
+    frames: int | None = None
+    rate_hz: float | None = None
+    markers: int | None = None
+
+
+class WindowFrames(_Model):
+    start_frame: int
+    end_frame: int
+    start_s: float
+    end_s: float
+
+
+class Resampled(_Model):
+    from_hz: float
+    to_hz: float
+
+
+class GapFillReport(_Model):
+    max_frames: int
+    method: str
+    samples_filled: int
+    gaps_filled: int
+    gaps_left: int
+    per_marker_filled: list[int] = Field(default_factory=list)
+
+
+class LowpassReport(_Model):
+    cutoff_hz: float
+    order: int
+    runs_filtered: int
+    runs_left: int
+    samples_left: int
+    design_cutoff_hz: float
+
+
+class Preprocessing(_Model):
+    resampled: Resampled | None = None
+    gap_fill: Sides[GapFillReport | None] | None = None
+    lowpass: Sides[LowpassReport | None] | None = None
+
+
+class NoTimeAlignment(_Model):
+    mode: Literal["none"] = "none"
+    frames: int | None = Field(default=None, description="frames compared index by index")
+
+
+class LagAlignment(_Model):
+    mode: Literal["lag"] = "lag"
+    lag_frames: int
+    lag_s: float
+    pearson: Num = None
+    max_lag_frames: int
+    overlap_frames: int
+
+
+class DtwPath(_Model):
+    """The warping path in brief; its points are in the curves (``dtw_path``)."""
+
+    length: int
+    start: list[int]
+    end: list[int]
+    max_deviation_frames: float
+    mean_deviation_frames: float
+    max_deviation_s: float
+    mean_deviation_s: float
+
+
+class DtwAlignment(_Model):
+    mode: Literal["dtw"] = "dtw"
+    distance_mm: Num = None
+    normalised_distance_mm: Num = None
+    window_frames: int | None = None
+    window_s: float | None = None
+    downsample: int = 1
+    path: DtwPath
+
+
+class CycleTimeAlignment(_Model):
+    mode: Literal["cycles"] = "cycles"
+
+
+TimeAlignment = Annotated[
+    NoTimeAlignment | LagAlignment | DtwAlignment | CycleTimeAlignment,
+    Field(discriminator="mode"),
+]
+
+
+class Offsets(_Model):
+    reference_offset_mm: list[Num]
+    candidate_offset_mm: list[Num]
+
+
+class RigidFit(_Model):
+    rotation: list[list[float]]
+    translation_mm: list[float]
+    rotation_deg: float
+    rms_residual_mm: float
+    samples: int
+
+
+class NoSpaceAlignment(_Model):
+    mode: Literal["none"] = "none"
+
+
+class TranslationAlignment(_Model):
+    """``method`` mean: each recording's mean position removed (the offsets, or per cycle)."""
+
+    mode: Literal["translation"] = "translation"
+    method: Literal["mean", "centroid_path"]
+    reference_offset_mm: list[Num] | None = None
+    candidate_offset_mm: list[Num] | None = None
+    per_cycle: list[Offsets] | None = None
+
+
+class RigidAlignment(_Model):
+    """The rigid fit of the candidate onto the reference (``per_cycle`` with cycles)."""
+
+    mode: Literal["rigid"] = "rigid"
+    rotation: list[list[float]] | None = None
+    translation_mm: list[float] | None = None
+    rotation_deg: float | None = None
+    rms_residual_mm: float | None = None
+    samples: int | None = None
+    per_cycle: list[RigidFit] | None = None
+
+
+SpaceAlignment = Annotated[
+    NoSpaceAlignment | TranslationAlignment | RigidAlignment, Field(discriminator="mode")
+]
+
+
+class Alignment(_Model):
+    time: TimeAlignment = NoTimeAlignment()
+    space: SpaceAlignment = NoSpaceAlignment()
+
+
+class Cycle(_Model):
+    start: int
+    end: int
+    start_s: float
+    duration_s: float
+
+
+class CycleDetection(_Model):
+    count: int
+    source: str = Field(description="events, marker or whole")
+    detail: dict[str, Any] = Field(default_factory=dict)
+    cycles: list[Cycle]
+
+
+class CycleIndicators(_Model):
+    index: int
+    reference_cycle: int | None = Field(description="null: the reference's mean cycle")
+    candidate_cycle: int
+    pearson: Num = None
+    mse: Num = None
+    rmse: Num = None
+    mae: Num = None
+    samples: int
+    undefined: Undefined = Field(default_factory=dict)
+
+
+class Spread(_Model):
+    mean: Num = None
+    sd: Num = None
+    cycles: int
+
+
+class CycleSummary(_Model):
+    pearson: Spread
+    mse: Spread
+    rmse: Spread
+    mae: Spread
+
+
+class CyclesResult(_Model):
+    pairing: Literal["mean", "index"]
+    points: int
+    reference: CycleDetection
+    candidate: CycleDetection
+    per_cycle: list[CycleIndicators]
+    summary: CycleSummary
+    most_similar: int | None = None
+    least_similar: int | None = None
+
+
+class CurvesInfo(_Model):
+    """What the curves blob holds (``GET /v1/comparisons/{id}/curves``)."""
+
+    mean_cycle: bool = Field(default=False, description="each recording's mean cycle per marker")
+    dtw_path: bool = Field(default=False, description="the DTW path's frame pairs")
+
+
+class ComparisonResult(_Model):
+    """A comparison's result, schema 2: what the API serves and ``c3dsim compare --json`` prints."""
+
+    schema_version: Literal[2] = SCHEMA_VERSION
+    algorithm_version: str
+    indicators: PooledIndicators
+    frames_compared: int
+    markers_compared: int
+    samples_compared: int = Field(description="counted (frame, marker) samples")
+    coverage: float
+    weighted: bool = False
+    per_axis: PerAxis
+    per_marker: list[MarkerResult]
+    undefined: Undefined = Field(default_factory=dict)
+    mirror: Mirror
+    anticorrelated: bool
+    unmatched: Sides[list[str]]
+    set_aside: Sides[dict[str, list[str]]] = Field(
+        description="labels set aside, by reason (angle, force, unlabelled...)"
+    )
+    reference: RecordingFacts
+    candidate: RecordingFacts
+    warnings: list[str] = Field(default_factory=list)
+    options: ComparisonOptionsV2
+    preprocessing: Preprocessing | None = None
+    window: Sides[WindowFrames] | None = None
+    alignment: Alignment = Alignment()
+    cycles: CyclesResult | None = None
+    curves: CurvesInfo | None = Field(
+        default=None, description="null: this comparison stored no curves"
+    )
+
+    def to_json(self) -> bytes:
+        """The compact JSON that is stored and served (no NaN: nulls carry the reasons)."""
+        return self.model_dump_json().encode()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The same JSON as Python objects (reasons as their code strings)."""
+        return self.model_dump(mode="json")
+
+
+def significant(values: np.ndarray, digits: int = SIGNIFICANT_DIGITS) -> list[float | None]:
+    """``values`` rounded to ``digits`` significant digits, NaN and inf as None.
+
+    Vectorised: x = k 10^-n with k = rint(x 10^n); dividing the integer k by
+    10^n (both exact doubles for n <= 22) gives the double nearest k 10^-n,
+    whose shortest repr has at most ``digits`` digits.
+    """
+    x = np.asarray(values, dtype=np.float64).ravel()
+    finite = np.isfinite(x)
+    out = x.copy()
+    nonzero = finite & (x != 0.0)
+    if nonzero.any():
+        v = x[nonzero]
+        exponent = np.floor(np.log10(np.abs(v))).astype(np.int64)
+        n = digits - 1 - exponent
+        small = (n >= 0) & (n <= 22)
+        rounded = v.copy()
+        scale = 10.0 ** n[small].astype(np.float64)
+        rounded[small] = np.rint(v[small] * scale) / scale
+        big = (n < 0) & (n >= -22)
+        scale_big = 10.0 ** (-n[big]).astype(np.float64)
+        rounded[big] = np.rint(v[big] / scale_big) * scale_big
+        out[nonzero] = rounded
+    found: list[float | None] = out.tolist()
+    if not finite.all():
+        for i in np.flatnonzero(~finite).tolist():
+            found[i] = None
+    return found
+
+
+def significant_one(value: float | None) -> float | None:
+    """One number as ``significant`` rounds it."""
+    if value is None or not math.isfinite(value):
+        return None
+    return significant(np.array([value]))[0]
