@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from api import (
     batches,
     comparisons,
+    curves,
     erasure,
     health,
     metrics,
@@ -105,6 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.include_router(recordings.router)
     app.include_router(comparisons.router)
+    app.include_router(curves.router)
     app.include_router(report.router)
     app.include_router(results.router)
     app.include_router(batches.router)

@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-from cli.common import BadInput, number, options_argument, print_json, table
+from cli.common import BadInput, number, options_argument, table
+
+if TYPE_CHECKING:  # the model imports pydantic: not for --help
+    from services.results.model import ComparisonResult, Reason
+
+AXES = ("x", "y", "z")
 
 
 def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -49,154 +55,127 @@ def run(args: argparse.Namespace) -> int:
     except NothingToCompare as exc:
         raise BadInput(str(exc)) from exc
     if args.json:
-        print_json(result)
+        # Byte for byte the result the API stores and serves for these files and options.
+        sys.stdout.write(result.to_json().decode() + "\n")
     else:
         print("\n".join(render(result, reference=args.reference, candidate=args.candidate)))
     return 0
 
 
-def _undefined(entry: dict[str, Any], name: str) -> str:
-    reason = (entry.get("undefined") or {}).get(name)
-    return f"n/a ({reason})" if reason else "n/a"
-
-
-def _indicator(entry: dict[str, Any], name: str, spec: str, unit: str = "") -> str:
-    value = entry.get(name)
+def _value(value: float | None, reason: Reason | None, spec: str, unit: str = "") -> str:
     if value is None:
-        return _undefined(entry, name)
+        return f"n/a ({reason.value})" if reason else "n/a"
     return number(value, spec) + unit
 
 
-def render(result: dict[str, Any], *, reference: Path, candidate: Path) -> list[str]:
-    """The human-readable report of ``ComparisonResult.to_dict()``."""
-    pooled = dict(result["indicators"], undefined=result.get("undefined"))
+def render(result: ComparisonResult, *, reference: Path, candidate: Path) -> list[str]:
+    """The human-readable report of a result (reasons for n/a as the README's codes)."""
+    pooled, undefined = result.indicators, result.undefined
     lines = []
     for role, path in (("reference", reference), ("candidate", candidate)):
-        info = result.get(role) or {}
+        info = result.reference if role == "reference" else result.candidate
         lines.append(
-            f"{role:<10} {path}: {info.get('frames', '?')} frames at "
-            f"{number(info.get('rate_hz'), 'g')} Hz, {info.get('markers', '?')} markers"
+            f"{role:<10} {path}: {info.frames if info.frames is not None else '?'} frames at "
+            f"{number(info.rate_hz, 'g')} Hz, "
+            f"{info.markers if info.markers is not None else '?'} markers"
         )
     lines += [
-        f"compared   {result['frames_compared']} frames x {result['markers_compared']} markers, "
-        f"coverage {number(result['coverage'] * 100.0, '.1f')}%",
+        f"compared   {result.frames_compared} frames x {result.markers_compared} markers, "
+        f"coverage {number(result.coverage * 100.0, '.1f')}%",
         "",
-        f"pearson r  {_indicator(pooled, 'pearson', '.6f')}",
-        f"MSE        {_indicator(pooled, 'mse', '.6g', ' mm^2')}",
-        f"RMSE       {_indicator(pooled, 'rmse', '.6g', ' mm')}",
+        f"pearson r  {_value(pooled.pearson, undefined.get('pearson'), '.6f')}",
+        f"MSE        {_value(pooled.mse, undefined.get('mse'), '.6g', ' mm^2')}",
+        f"RMSE       {_value(pooled.rmse, undefined.get('rmse'), '.6g', ' mm')}",
+        f"MAE        {_value(pooled.mae, undefined.get('mae'), '.6g', ' mm')}",
+        f"RMSE %ROM  {_value(pooled.rmse_pct_rom, undefined.get('rmse_pct_rom'), '.4g', ' %')}",
+        f"CMC        {_value(pooled.cmc, undefined.get('cmc'), '.6f')}",
+        f"linear fit a1 {number(pooled.linear_fit.a1, '.4f')}, "
+        f"a0 {number(pooled.linear_fit.a0, '.4g')} mm, R^2 {number(pooled.linear_fit.r2, '.4f')}",
     ]
-    lines += _more_indicators(pooled)
     lines += _alignment(result)
-    if result.get("anticorrelated"):
+    if result.anticorrelated:
         lines.append("the movements are anticorrelated (r < 0): mirrored or reversed?")
-    per_axis = result.get("per_axis") or {}
-    if per_axis:
-        lines.append("per axis")
-        undefined = result.get("undefined") or {}
-        rows = []
-        for axis, values in per_axis.items():
-            entry = _axis_entry(values, axis, undefined)
-            rows.append(
-                [
-                    axis,
-                    f"r {_indicator(entry, 'pearson', '.6f')}",
-                    f"MSE {_indicator(entry, 'mse', '.6g', ' mm^2')}",
-                    f"RMSE {_indicator(entry, 'rmse', '.6g', ' mm')}",
-                ]
-            )
-        lines += table(["", "", "", ""], rows)[1:]
+    lines.append("per axis")
+    rows = []
+    for axis in AXES:
+        values = result.per_axis.axis(axis)
+        rows.append(
+            [
+                axis,
+                f"r {_value(values.pearson, undefined.get(f'per_axis.{axis}.pearson'), '.6f')}",
+                f"MSE {_value(values.mse, undefined.get(f'per_axis.{axis}.mse'), '.6g', ' mm^2')}",
+                f"RMSE {_value(values.rmse, undefined.get(f'per_axis.{axis}.rmse'), '.6g', ' mm')}",
+            ]
+        )
+    lines += table(["", "", "", ""], rows)[1:]
 
-    lines += _listing("warnings", result.get("warnings") or [])
-    unmatched = result.get("unmatched") or {}
+    lines += _listing("warnings", result.warnings)
     for role in ("reference", "candidate"):
-        labels = unmatched.get(role) or []
+        labels = getattr(result.unmatched, role)
         if labels:
             lines += ["", f"only in the {role} ({len(labels)}): {', '.join(labels)}"]
-    set_aside = result.get("set_aside") or {}
     for role in ("reference", "candidate"):
-        points = set_aside.get(role) or []
-        if points:
-            described = ", ".join(f"{p['label']} ({p['reason']})" for p in points)
-            lines += ["", f"set aside in the {role} ({len(points)}): {described}"]
+        grouped: dict[str, list[str]] = getattr(result.set_aside, role)
+        count = sum(len(labels) for labels in grouped.values())
+        if count:
+            described = "; ".join(f"{why}: {', '.join(labels)}" for why, labels in grouped.items())
+            lines += ["", f"set aside in the {role} ({count}): {described}"]
 
-    markers = result.get("per_marker") or []
-    if markers:
-        rows = [
+    if result.per_marker:
+        marker_rows = [
             [
-                m["label"],
-                number(m.get("pearson"), ".6f"),
-                number(m.get("mse"), ".6g"),
-                number(m.get("rmse"), ".6g"),
-                str(m.get("frames", "")),
-                _reasons(m),
+                m.label,
+                number(m.pearson, ".6f"),
+                number(m.mse, ".6g"),
+                number(m.rmse, ".6g"),
+                str(m.frames),
+                _reasons(m.undefined),
             ]
-            for m in markers
+            for m in result.per_marker
         ]
         lines += ["", "per marker"]
-        lines += table(["label", "r", "MSE mm^2", "RMSE mm", "frames", "n/a because"], rows)
+        lines += table(["label", "r", "MSE mm^2", "RMSE mm", "frames", "n/a because"], marker_rows)
     return lines
 
 
 _SHOWN = ("pearson", "mse", "rmse")
 
 
-def _more_indicators(pooled: dict[str, Any]) -> list[str]:
-    if "mae" not in pooled:
-        return []
-    fit = pooled.get("linear_fit") or {}
-    return [
-        f"MAE        {_indicator(pooled, 'mae', '.6g', ' mm')}",
-        f"RMSE %ROM  {_indicator(pooled, 'rmse_pct_rom', '.4g', ' %')}",
-        f"CMC        {_indicator(pooled, 'cmc', '.6f')}",
-        f"linear fit a1 {number(fit.get('a1'), '.4f')}, a0 {number(fit.get('a0'), '.4g')} mm, "
-        f"R^2 {number(fit.get('r2'), '.4f')}",
-    ]
+def _alignment(result: ComparisonResult) -> list[str]:
+    from services.results.model import DtwAlignment, LagAlignment
 
-
-def _alignment(result: dict[str, Any]) -> list[str]:
     lines: list[str] = []
-    time = (result.get("alignment") or {}).get("time") or {}
-    if time.get("mode") == "lag":
+    time = result.alignment.time
+    if isinstance(time, LagAlignment):
         lines.append(
-            f"lag        {time['lag_frames']} frames ({number(time.get('lag_s'), '.4g')} s): "
+            f"lag        {time.lag_frames} frames ({number(time.lag_s, '.4g')} s): "
             "candidate frame i + lag matches reference frame i"
         )
-    elif time.get("mode") == "dtw":
+    elif isinstance(time, DtwAlignment):
         lines.append(
-            f"DTW        distance {number(time.get('distance_mm'), '.6g')} mm, "
-            f"normalised {number(time.get('normalised_distance_mm'), '.6g')} mm"
+            f"DTW        distance {number(time.distance_mm, '.6g')} mm, "
+            f"normalised {number(time.normalised_distance_mm, '.6g')} mm"
         )
-    mirror = result.get("mirror") or {}
-    if mirror.get("suspected"):
+    if result.mirror.suspected:
         lines.append(
-            f"mirror     the candidate fits better with its {mirror['best_axis']} reflected"
+            f"mirror     the candidate fits better with its {result.mirror.best_axis} reflected"
         )
-    cycles = result.get("cycles")
+    cycles = result.cycles
     if cycles:
-        summary = cycles["summary"]["pearson"]
+        summary = cycles.summary.pearson
         lines.append(
-            f"cycles     reference {cycles['reference']['count']}, candidate "
-            f"{cycles['candidate']['count']} ({cycles['pairing']} pairing); per-cycle r "
-            f"mean {number(summary['mean'], '.4f')}, sd {number(summary['sd'], '.4f')}; "
-            f"most similar #{cycles['most_similar']}, least #{cycles['least_similar']}"
+            f"cycles     reference {cycles.reference.count}, candidate "
+            f"{cycles.candidate.count} ({cycles.pairing} pairing); per-cycle r "
+            f"mean {number(summary.mean, '.4f')}, sd {number(summary.sd, '.4f')}; "
+            f"most similar #{cycles.most_similar}, least #{cycles.least_similar}"
         )
     return lines
 
 
-def _axis_entry(values: dict[str, Any], axis: str, undefined: dict[str, str]) -> dict[str, Any]:
-    # Reasons for undefined pooled per-axis values sit in the result's
-    # top-level ``undefined`` map, keyed "per_axis.<axis>.<indicator>".
-    reasons = {
-        n: undefined[f"per_axis.{axis}.{n}"] for n in _SHOWN if f"per_axis.{axis}.{n}" in undefined
-    }
-    return dict(values, undefined=reasons)
-
-
-def _reasons(marker: dict[str, Any]) -> str:
-    # Last column, so one long reason does not widen every row; only for the
+def _reasons(undefined: dict[str, Reason]) -> str:
+    # Last column, so one long list does not widen every row; only for the
     # columns shown (``undefined`` also explains the per-axis values).
-    undefined = marker.get("undefined") or {}
-    return "; ".join(f"{name}: {undefined[name]}" for name in _SHOWN if name in undefined)
+    return "; ".join(f"{name}: {undefined[name].value}" for name in _SHOWN if name in undefined)
 
 
 def _listing(title: str, items: list[str]) -> list[str]:

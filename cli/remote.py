@@ -233,17 +233,17 @@ def run_results(args: argparse.Namespace) -> int:
 
 def csv_rows(result: dict[str, Any]) -> list[list[str]]:
     """One row per marker (``CSV_COLUMNS``); an undefined value is an empty cell."""
+    from services.results.legacy import read_result
+
     rows = []
-    for marker in result.get("per_marker") or []:
-        per_axis = marker.get("per_axis") or {}
+    for marker in read_result(result).per_marker:
         row = [
-            str(marker["label"]),
-            *(_cell(marker.get(name)) for name in ("pearson", "mse", "rmse")),
-            _cell(marker.get("frames")),
+            marker.label,
+            *(_cell(value) for value in (marker.pearson, marker.mse, marker.rmse)),
+            _cell(marker.frames),
         ]
-        for axis in AXES:
-            values = per_axis.get(axis) or {}
-            row += [_cell(values.get("pearson")), _cell(values.get("mse"))]
+        for a, _ in enumerate(AXES):
+            row += [_cell(marker.per_axis.pearson[a]), _cell(marker.per_axis.mse[a])]
         rows.append(row)
     return rows
 
@@ -262,6 +262,7 @@ def write_csv(result: dict[str, Any]) -> None:
 def render_table(comparison: Comparison) -> list[str]:
     """The report ``c3dsim compare`` prints, headed by the comparison; recordings by id."""
     from cli.compare import render
+    from services.results.legacy import read_result
 
     assert comparison.result is not None
     head = [f"comparison {comparison.id}: {comparison.status}"]
@@ -270,4 +271,5 @@ def render_table(comparison: Comparison) -> list[str]:
     # render() names each recording by its path; here the recording's id says which it is.
     reference = Path(str(comparison.reference_id or "(deleted)"))
     candidate = Path(str(comparison.candidate_id or "(deleted)"))
-    return [*head, *render(comparison.result, reference=reference, candidate=candidate)]
+    result = read_result(comparison.result)
+    return [*head, *render(result, reference=reference, candidate=candidate)]

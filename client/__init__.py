@@ -21,12 +21,12 @@ from client.errors import (
     WaitTimeout,
 )
 from client.models import (
-    AxisValues,
     Comparison,
     ComparisonError,
     ComparisonResult,
     Indicators,
     MarkerResult,
+    Reason,
     Recording,
     Upload,
 )
@@ -34,7 +34,6 @@ from client.retry import Backoff
 
 __all__ = [
     "ApiError",
-    "AxisValues",
     "Backoff",
     "C3DSimClient",
     "ClientError",
@@ -45,6 +44,7 @@ __all__ = [
     "ComparisonResult",
     "Indicators",
     "MarkerResult",
+    "Reason",
     "Recording",
     "TransportError",
     "Upload",

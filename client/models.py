@@ -12,6 +12,12 @@ from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+# The one definition of a result, shared with the service (pydantic only, no numpy).
+from services.results.legacy import read_result
+from services.results.model import ComparisonResult, MarkerResult, Reason
+
+__all__ = ["ComparisonResult", "MarkerResult", "Reason"]
+
 ComparisonStatus = Literal["queued", "running", "succeeded", "failed"]
 FINISHED: Final = frozenset({"succeeded", "failed"})
 
@@ -73,55 +79,6 @@ class ComparisonError(_Model):
     message: str
 
 
-class AxisValues(_Model):
-    pearson: float | None = None
-    mse: float | None = None
-    rmse: float | None = None
-
-
-class MarkerResult(_Model):
-    """One matched marker: r, MSE (mm²), RMSE (mm) and counted frames, with r and MSE per axis."""
-
-    label: str
-    pearson: float | None = None
-    mse: float | None = None
-    rmse: float | None = None
-    frames: int = 0
-    per_axis: dict[str, AxisValues] = Field(default_factory=dict)
-    undefined: dict[str, str] = Field(default_factory=dict)
-
-
-class RecordingFacts(_Model):
-    frames: int | None = None
-    rate_hz: float | None = None
-    markers: int | None = None
-
-
-class PooledIndicators(_Model):
-    pearson: float | None = None
-    mse: float | None = None
-    rmse: float | None = None
-
-
-class ComparisonResult(_Model):
-    """The result JSON (as ``c3dsim compare --json``); ``Comparison.result`` keeps it raw."""
-
-    schema_version: int = 1
-    indicators: PooledIndicators = Field(default_factory=PooledIndicators)
-    frames_compared: int = 0
-    markers_compared: int = 0
-    coverage: float | None = None
-    per_axis: dict[str, AxisValues] = Field(default_factory=dict)
-    per_marker: list[MarkerResult] = Field(default_factory=list)
-    unmatched: dict[str, list[str]] = Field(default_factory=dict)
-    set_aside: dict[str, list[dict[str, Any]]] = Field(default_factory=dict)
-    warnings: list[str] = Field(default_factory=list)
-    anticorrelated: bool = False
-    undefined: dict[str, str] = Field(default_factory=dict)
-    reference: RecordingFacts = Field(default_factory=RecordingFacts)
-    candidate: RecordingFacts = Field(default_factory=RecordingFacts)
-
-
 class Comparison(_Model):
     """A comparison's state; ``result`` once it has succeeded (not in list pages)."""
 
@@ -146,4 +103,6 @@ class Comparison(_Model):
         return self.status in FINISHED
 
     def parsed_result(self) -> ComparisonResult | None:
-        return None if self.result is None else ComparisonResult.model_validate(self.result)
+        """The result as the typed model (schema 2; a schema-1 result stored earlier is
+        read into it: per-axis values as ``[x, y, z]``, reasons as codes)."""
+        return None if self.result is None else read_result(self.result)

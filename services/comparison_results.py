@@ -3,16 +3,23 @@
 A recomputation with a newer algorithm adds a row beside the older ones
 (``comparison_results`` is unique on ``(comparison_id, algorithm_version)``);
 the comparison's own pooled columns and ``algorithm_version`` are the newest's.
+Each result's curves (mean cycles, DTW path) are a blob beside it, keyed by
+comparison and algorithm version (``services.results.curves``).
 """
 
 from __future__ import annotations
 
 import uuid
+from typing import Any
 
 from sqlalchemy import ColumnExpressionArgument, select
 from sqlalchemy.orm import Session
 
 from services.db.models import ComparisonResultRow, ComparisonRow
+from services.errors import ComparisonNotFound
+from services.results.curves import Curves, curves_key
+from services.results.legacy import legacy_curves
+from services.storage.blobs import BlobNotFound, BlobStore
 
 
 def list_results(
@@ -51,3 +58,52 @@ def get_result(
         )
     )
     return session.scalars(query).one_or_none()
+
+
+def get_curves(
+    *, session: Session, blobs: BlobStore, tenant_id: uuid.UUID, comparison_id: uuid.UUID
+) -> Curves | None:
+    """The curves of the comparison's current result; None when it has none.
+
+    Raises ``ComparisonNotFound`` (unknown, or another tenant's). A schema-1
+    result kept its mean cycles inside its JSON: they are read from there.
+    """
+    row = session.scalar(
+        select(ComparisonRow).where(
+            ComparisonRow.id == comparison_id, ComparisonRow.tenant_id == tenant_id
+        )
+    )
+    if row is None:
+        raise ComparisonNotFound(comparison_id)
+    current = get_result(
+        session=session,
+        tenant_id=tenant_id,
+        comparison_id=comparison_id,
+        algorithm_version=ComparisonRow.algorithm_version,
+    )
+    if current is None:
+        return None
+    return read_curves(
+        blobs=blobs,
+        comparison_id=comparison_id,
+        algorithm_version=current.algorithm_version,
+        result=current.result,
+    )
+
+
+def read_curves(
+    *,
+    blobs: BlobStore,
+    comparison_id: uuid.UUID,
+    algorithm_version: str,
+    result: dict[str, Any],
+) -> Curves | None:
+    """The curves stored beside one result (or inside it, schema 1); None when it has none."""
+    if result.get("schema_version") != 2:
+        return legacy_curves(result)
+    if not result.get("curves"):
+        return None
+    try:
+        return Curves.from_bytes(blobs.read_bytes(curves_key(comparison_id, algorithm_version)))
+    except BlobNotFound:
+        return None

@@ -22,13 +22,26 @@ from importlib import metadata
 from typing import Any, Final, cast
 
 import numpy as np
-from sqlalchemy import Boolean, Table, bindparam, delete, literal_column, select, text, update
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    Table,
+    Text,
+    bindparam,
+    delete,
+    literal,
+    literal_column,
+    select,
+    text,
+    update,
+)
+from sqlalchemy import cast as sql_cast
 from sqlalchemy.dialects.postgresql import UUID
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
-from services.analysis.pipeline import analyse
+from services.analysis import pipeline
 from services.c3d.arrays import recording_from_npz
 from services.db.models import (
     ComparisonMarkerRow,
@@ -40,15 +53,15 @@ from services.db.models import (
 from services.errors import ComparisonNotFound
 from services.indicators import NothingToCompare
 from services.options import parse_options
+from services.results.curves import Curves, curves_key
+from services.results.model import ComparisonResult
 from services.storage.blobs import BlobStore
 from services.webhooks.events import enqueue_comparison_deliveries
 
 logger = logging.getLogger(__name__)
 
-# paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis
-# (services.analysis), whose default options give paper-1's numbers plus the
-# fuller indicators.
-ALGORITHM_VERSION: Final = "c3dsim-2"
+# The analysis' own version (paper-1, c3dsim-2 and c3dsim-3 so far): see the pipeline.
+ALGORITHM_VERSION: Final = pipeline.ALGORITHM_VERSION
 INTERNAL_ERROR: Final = "internal_error"
 _CLAIMABLE: Final = ("queued", "running")  # running: a worker died mid-way; run it again
 
@@ -67,9 +80,10 @@ _INSERT_MARKERS: Final = text(
         (result_id, position, label, pearson, mse, rmse, frames, per_axis)
     SELECT r.id, m.position - 1, m.marker->>'label',
            (m.marker->>'pearson')::float8, (m.marker->>'mse')::float8,
-           (m.marker->>'rmse')::float8, (m.marker->>'frames')::integer, m.marker->'per_axis'
+           (m.marker->>'rmse')::float8, (m.marker->>'frames')::integer,
+           (m.marker->'per_axis')::jsonb
     FROM comparison_results AS r
-    CROSS JOIN LATERAL jsonb_array_elements(r.result->'per_marker')
+    CROSS JOIN LATERAL json_array_elements(r.result->'per_marker')
         WITH ORDINALITY AS m(marker, position)
     WHERE r.id = :result_id
     """
@@ -117,8 +131,10 @@ def run_comparison(
         # Parsed at upload; a comparison never runs the C3D reader.
         reference = recording_from_npz(blobs.read_bytes(claim.reference_arrays_key))
         candidate = recording_from_npz(blobs.read_bytes(claim.candidate_arrays_key))
-        result = analyse(reference, candidate, parse_options(claim.options))
+        analysed = pipeline.analyse_with_curves(reference, candidate, parse_options(claim.options))
         duration_ms = (time.perf_counter() - started) * 1000.0
+        _store_curves(blobs, comparison_id, analysed.curves)
+        result = analysed.result
         with session_factory() as session, session.begin():
             deliveries = _write_result(session, comparison_id, result, duration_ms, public_url)
     except NothingToCompare as exc:
@@ -181,26 +197,33 @@ def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
     return None if row is None else _Claim(row[0], row[1], row[2])
 
 
+def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, curves: Curves | None) -> None:
+    # Before the result's transaction: a result never points at curves not
+    # yet stored; a crash in between leaves a blob the rerun overwrites.
+    if curves is not None and not curves.empty:
+        blobs.put_bytes(curves_key(comparison_id, ALGORITHM_VERSION), curves.to_bytes())
+
+
 def _write_result(
     session: Session,
     comparison_id: uuid.UUID,
-    payload: dict[str, Any],
+    result: ComparisonResult,
     duration_ms: float,
     public_url: str | None,
 ) -> int:
-    payload["algorithm_version"] = ALGORITHM_VERSION
-    indicators = payload["indicators"]
     pooled = {
-        "pearson": indicators["pearson"],
-        "mse": indicators["mse"],
-        "rmse": indicators["rmse"],
-        "coverage": payload["coverage"],
-        "frames_compared": payload["frames_compared"],
-        "markers_compared": payload["markers_compared"],
+        "pearson": result.indicators.pearson,
+        "mse": result.indicators.mse,
+        "rmse": result.indicators.rmse,
+        "coverage": result.coverage,
+        "frames_compared": result.frames_compared,
+        "markers_compared": result.markers_compared,
     }
     fields = {
         **pooled,
-        "result": payload,
+        # The compact text as the API serves it, sent as text: never a dict
+        # that the driver would encode again (and the json column keeps it).
+        "result": sql_cast(literal(result.to_json().decode(), Text), JSON),
         "ezc3d_version": _ezc3d_version(),
         "numpy_version": np.__version__,
         "duration_ms": duration_ms,

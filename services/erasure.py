@@ -26,6 +26,7 @@ from sqlalchemy.sql import ColumnElement
 from services.db.models import ComparisonRow, RecordingRow, utcnow
 from services.db.models_batches import BatchRow
 from services.db.models_idempotency import IdempotencyKeyRow
+from services.results.curves import CURVES_PREFIX
 from services.storage.blobs import BlobStore, original_key
 
 RECORDING_DELETED: Final = "recording_deleted"
@@ -123,7 +124,12 @@ def collect_orphans(
     writes its blobs before its row commits.
     """
     cutoff = time.time() - min_age_s
-    old = {key for key, modified in blobs.iter_blobs() if modified <= cutoff}
+    # A comparison's curves belong to its result, not to a recording: never orphans.
+    old = {
+        key
+        for key, modified in blobs.iter_blobs()
+        if modified <= cutoff and not key.startswith(CURVES_PREFIX)
+    }
     gone = sorted(old - _referenced(session, old))
     for key in gone:
         blobs.delete(key)

@@ -13,7 +13,8 @@ import numpy as np
 
 from services.analysis.measures import WaveformIndicators
 from services.c3d.recording import Recording
-from services.results.model import AXES, significant
+from services.results.model import AXES
+from services.results.rounding import significant
 
 # Rows of WaveformIndicators.table, in Level's order.
 _PEARSON, _MSE, _RMSE, _MAE, _PCT, _CMC, _A1, _A0, _R2 = range(9)

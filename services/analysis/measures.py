@@ -166,7 +166,8 @@ class MarkerWaveform(NamedTuple):
         }
         if self.undefined:
             entry["undefined"] = {
-                path: describe(reason, path, pooled=False) for path, reason in self.undefined.items()
+                path: describe(reason, path, pooled=False)
+                for path, reason in self.undefined.items()
             }
         return entry
 
@@ -256,7 +257,7 @@ def _channels(s: MarkerSums) -> _Channels:
     counts = s.counts
     seen = (counts > 0)[:, None]
     frames = s.cycle_counts[:, :, None].astype(np.float64)  # (G, M, 1): F_g
-    _, _, cross_g, ref_g, cand_g = s.cycle_sums_mm2
+    ref_g, cand_g = s.cycle_sums_mm2[3], s.cycle_sums_mm2[4]
     gap = s.cycle_means_mm[..., :3] - s.cycle_means_mm[..., 3:]
     n = np.maximum(counts, 1)[:, None].astype(np.float64)
     with np.errstate(all="ignore"):
@@ -478,9 +479,7 @@ def per_cycle_pooled(sums: MarkerSums, weights: np.ndarray | None = None) -> lis
     """
     m = sums.counts.shape[0]
     w = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
-    e, a, cross, ref_sq, cand_sq = (
-        np.einsum("gma,m->g", part, w) for part in sums.cycle_sums_mm2
-    )
+    e, a, cross, ref_sq, cand_sq = (np.einsum("gma,m->g", part, w) for part in sums.cycle_sums_mm2)
     values = 3.0 * (sums.cycle_counts @ w)
     with np.errstate(all="ignore"):
         mse = np.where(values > 0, e / np.maximum(values, 1e-300), np.nan)
@@ -489,7 +488,9 @@ def per_cycle_pooled(sums: MarkerSums, weights: np.ndarray | None = None) -> lis
     r = pearson(cross, ref_sq, cand_sq)
     samples = sums.cycle_counts.sum(axis=1).tolist()
     found = []
-    for g, row in enumerate(zip(r.tolist(), mse.tolist(), rmse.tolist(), mae.tolist(), strict=True)):
+    for g, row in enumerate(
+        zip(r.tolist(), mse.tolist(), rmse.tolist(), mae.tolist(), strict=True)
+    ):
         numbers = [v if math.isfinite(v) else None for v in row]
         undefined: dict[str, Reason] = {}
         if values[g] == 0:
@@ -500,9 +501,8 @@ def per_cycle_pooled(sums: MarkerSums, weights: np.ndarray | None = None) -> lis
                     undefined[key] = Reason.OVERFLOW
             if numbers[0] is None:
                 undefined["pearson"] = _still(ref_sq[g] == 0.0, cand_sq[g] == 0.0)
-        found.append(
-            CyclePooled(*numbers, samples=int(samples[g]), undefined=undefined or _DEFINED)
-        )
+        r_g, mse_g, rmse_g, mae_g = numbers
+        found.append(CyclePooled(r_g, mse_g, rmse_g, mae_g, int(samples[g]), undefined or _DEFINED))
     return found
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from services.analysis import cycles as cycle_detection
 from services.analysis import measures, signals, spatial, timing
+from services.analysis.assemble import indicator_sections, set_aside_section
 from services.analysis.errors import OptionsNotApplicable
 from services.analysis.selection import (
     Window,
@@ -46,7 +47,6 @@ from services.analysis.selection import (
     select_markers,
     weights_for,
 )
-from services.analysis.assemble import indicator_sections, set_aside_section
 from services.c3d.recording import Recording
 from services.indicators.comparison import (
     coverage_warnings,
@@ -59,7 +59,8 @@ from services.indicators.kernel import MarkerSums, marker_sums
 from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
 from services.results.curves import Curves
-from services.results.model import ComparisonResult, significant, significant_one
+from services.results.model import ComparisonResult
+from services.results.rounding import significant, significant_one
 
 # paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
 # result schema 1. c3dsim-3: one kernel for every indicator, result schema 2

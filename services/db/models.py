@@ -13,6 +13,7 @@ from datetime import UTC, datetime
 from typing import Any, Final, Literal, get_args
 
 from sqlalchemy import (
+    JSON,
     BigInteger,
     CheckConstraint,
     ForeignKey,
@@ -148,7 +149,9 @@ class ComparisonResultRow(Base):
         ForeignKey("comparisons.id", ondelete="CASCADE")
     )
     algorithm_version: Mapped[str]
-    result: Mapped[dict[str, Any]]  # ComparisonResult.to_dict() + "algorithm_version"
+    # services.results.model.ComparisonResult.to_json() (schema 2), or a schema-1
+    # result stored before; json, not jsonb: the text is kept as written (0007).
+    result: Mapped[dict[str, Any]] = mapped_column(JSON)
     pearson: Mapped[float | None]
     mse: Mapped[float | None]
     rmse: Mapped[float | None]

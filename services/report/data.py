@@ -15,6 +15,8 @@ from services.comparisons import get_comparison, get_current_result
 from services.db.models import RecordingRow
 from services.errors import ComparisonNotFound
 from services.report.errors import ComparisonNotSucceeded
+from services.results.legacy import read_result
+from services.results.model import ComparisonResult
 from services.storage.blobs import BlobNotFound, BlobStore
 
 
@@ -39,7 +41,8 @@ class ReportInput:
     computed_at: datetime
     algorithm_version: str
     options: dict[str, Any]  # as requested (validated)
-    result: dict[str, Any]
+    result: ComparisonResult  # schema 1 results read into the current model
+    stored_result: dict[str, Any]  # as stored: its curves are found from it
     reference: RecordingInfo
     candidate: RecordingInfo
 
@@ -68,7 +71,8 @@ def load_report_input(
         computed_at=current.computed_at,
         algorithm_version=current.algorithm_version,
         options=row.options,
-        result=current.result,
+        result=read_result(current.result),
+        stored_result=current.result,
         reference=_recording_info(session, tenant_id, row.reference_id),
         candidate=_recording_info(session, tenant_id, row.candidate_id),
     )

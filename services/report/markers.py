@@ -11,6 +11,7 @@ from typing import Any, Final
 
 from services.c3d.labels import match_keys
 from services.report.errors import UnknownMarkers
+from services.results.model import MarkerResult
 
 DEFAULT_COUNT: Final = 3
 AXES: Final = ("x", "y", "z")
@@ -36,33 +37,32 @@ class MarkerChoice:
     by_default: bool  # True: the least similar ones, not the caller's
 
 
-def least_similar(per_marker: Sequence[dict[str, Any]], count: int = DEFAULT_COUNT) -> list[str]:
+def least_similar(per_marker: Sequence[MarkerResult], count: int = DEFAULT_COUNT) -> list[str]:
     """The ``count`` markers of lowest r, ties broken by the larger RMSE.
 
     Markers whose r is undefined (one never moved) come after every defined r:
     undefined is not the same as dissimilar.
     """
 
-    def key(entry: dict[str, Any]) -> tuple[int, float, float]:
-        r: Any = entry.get("pearson")
-        rmse: Any = entry.get("rmse")
+    def key(entry: MarkerResult) -> tuple[int, float, float]:
+        r, rmse = entry.pearson, entry.rmse
         return (
-            0 if _finite(r) else 1,
-            float(r) if _finite(r) else 0.0,
-            -float(rmse) if _finite(rmse) else 0.0,
+            0 if r is not None else 1,
+            r if r is not None else 0.0,
+            -rmse if rmse is not None else 0.0,
         )
 
-    return [entry["label"] for entry in sorted(per_marker, key=key)[:count]]
+    return [entry.label for entry in sorted(per_marker, key=key)[:count]]
 
 
-def choose_markers(per_marker: Sequence[dict[str, Any]], requested: str | None) -> MarkerChoice:
+def choose_markers(per_marker: Sequence[MarkerResult], requested: str | None) -> MarkerChoice:
     """The markers named in ``requested`` (comma-separated), or the least similar three.
 
     A name matches a compared marker's label as stored or by its match key
     (``lasi`` for ``LASI``, ``LASI`` for ``Anna:LASI``). Raises
     ``UnknownMarkers`` naming every name that matches none.
     """
-    labels = [entry["label"] for entry in per_marker]
+    labels = [entry.label for entry in per_marker]
     names = [part.strip() for part in (requested or "").split(",") if part.strip()]
     if not names:
         return MarkerChoice(tuple(least_similar(per_marker)), by_default=True)
@@ -80,7 +80,7 @@ def choose_markers(per_marker: Sequence[dict[str, Any]], requested: str | None) 
     return MarkerChoice(tuple(chosen), by_default=False)
 
 
-def markers_csv(per_marker: Sequence[dict[str, Any]]) -> str:
+def markers_csv(per_marker: Sequence[MarkerResult]) -> str:
     """One row per compared marker, columns ``CSV_COLUMNS``; empty cells where undefined.
 
     Numbers are written as their shortest round-trip text, so each cell reads
@@ -91,19 +91,16 @@ def markers_csv(per_marker: Sequence[dict[str, Any]]) -> str:
     writer = csv.writer(out, lineterminator="\r\n")
     writer.writerow(CSV_COLUMNS)
     for entry in per_marker:
-        row: list[str] = [_safe_label(str(entry["label"]))]
-        row += _values(entry, _MEASURES)
-        row.append("" if entry.get("frames") is None else str(int(entry["frames"])))
-        per_axis = entry.get("per_axis") or {}
-        for axis in AXES:
-            row += _values(per_axis.get(axis) or {}, _AXIS_MEASURES)
+        row: list[str] = [_safe_label(entry.label)]
+        row += [_number(getattr(entry, name)) for name in _MEASURES]
+        row += [_number(getattr(entry.linear_fit, name)) for name in _FIT]
+        row.append(str(entry.frames))
+        axes = entry.per_axis
+        for a in range(len(AXES)):
+            row += [_number(getattr(axes, name)[a]) for name in _AXIS_MEASURES]
+            row += [_number(getattr(axes.linear_fit, name)[a]) for name in _FIT]
         writer.writerow(row)
     return out.getvalue()
-
-
-def _values(entry: dict[str, Any], measures: Sequence[str]) -> list[str]:
-    fit = entry.get("linear_fit") or {}
-    return [_number(entry.get(name)) for name in measures] + [_number(fit.get(n)) for n in _FIT]
 
 
 def _number(value: Any) -> str:

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any, Final
+from typing import Any, Final, cast
 
 import numpy as np
 
@@ -24,6 +23,15 @@ from services.report.markers import DEFAULT_COUNT, MarkerChoice
 from services.report.style import CSS
 from services.report.svg import Bar, Series, bar_chart, esc, line_panel
 from services.report.trajectories import Traces
+from services.results.curves import Curves
+from services.results.model import (
+    ComparisonResult,
+    CyclesResult,
+    Indicators,
+    MarkerResult,
+    RecordingFacts,
+    Spread,
+)
 
 CSP: Final = "default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'"
 AXES: Final = ("x", "y", "z")
@@ -73,8 +81,10 @@ def render_report(
     traces: Traces | None,
     traces_missing: str | None,
     links: Links,
+    curves: Curves | None = None,
 ) -> str:
-    """The whole page. ``traces`` None: ``traces_missing`` says why there are no trajectories."""
+    """The whole page. ``traces`` None: ``traces_missing`` says why there are no trajectories;
+    ``curves``: the comparison's stored curves (its mean cycles), if any."""
     result = source.result
     title = f"Comparison {source.comparison_id}"
     body = [
@@ -84,8 +94,8 @@ def render_report(
         _marker_bars(result, choice),
         _trajectories(choice, traces, traces_missing, links),
     ]
-    if result.get("cycles"):
-        body.append(_cycles(result["cycles"], choice))
+    if result.cycles is not None:
+        body.append(_cycles(result.cycles, choice, curves))
     body.append(
         f'<footer><p>Per-marker results as CSV: <a href="{esc(links.csv)}" download>'
         f'{esc(links.csv)}</a>; the full result as JSON: <a href="{esc(links.result)}">'
@@ -109,8 +119,8 @@ def render_report(
 def _header(source: ReportInput, links: Links) -> str:
     result = source.result
     rows = [
-        ("Reference", _recording(source.reference, result.get("reference"))),
-        ("Candidate", _recording(source.candidate, result.get("candidate"))),
+        ("Reference", _recording(source.reference, result.reference)),
+        ("Candidate", _recording(source.candidate, result.candidate)),
         ("Compared", _compared(result)),
         ("Options", esc(options_in_short(_options(source)))),
         ("Algorithm", esc(source.algorithm_version)),
@@ -130,10 +140,10 @@ def _options(source: ReportInput) -> dict[str, Any]:
     try:
         return parse_options(source.options).model_dump()
     except InvalidOptions:
-        return dict(source.result.get("options") or source.options)
+        return source.result.options.model_dump()
 
 
-def _recording(info: RecordingInfo, summary: dict[str, Any] | None) -> str:
+def _recording(info: RecordingInfo, summary: RecordingFacts) -> str:
     if info.id is None:
         return '<span class="muted">deleted (the numbers below were kept)</span>'
     parts = [f"<strong>{esc(info.filename or 'unnamed upload')}</strong>"]
@@ -142,19 +152,17 @@ def _recording(info: RecordingInfo, summary: dict[str, Any] | None) -> str:
                         ("trial", info.trial)):  # fmt: skip
         if value:
             parts.append(f"{name} <strong>{esc(value)}</strong>")
-    summary = summary or {}
-    if summary.get("frames") is not None:
-        rate = summary.get("rate_hz")
-        at = f" at {esc(f'{rate:g}')} Hz" if isinstance(rate, int | float) else ""
-        parts.append(f"{esc(summary['frames'])} frames{at}, {esc(summary.get('markers'))} markers")
+    if summary.frames is not None:
+        rate = summary.rate_hz
+        at = f" at {esc(f'{rate:g}')} Hz" if rate is not None else ""
+        parts.append(f"{esc(summary.frames)} frames{at}, {esc(summary.markers)} markers")
     return " · ".join(parts)
 
 
-def _compared(result: dict[str, Any]) -> str:
-    coverage = result.get("coverage")
-    shown = f"{coverage * 100:.1f} %" if isinstance(coverage, int | float) else "?"
+def _compared(result: ComparisonResult) -> str:
+    shown = f"{result.coverage * 100:.1f} %"
     return esc(
-        f"{result.get('markers_compared')} markers over {result.get('frames_compared')} frames; "
+        f"{result.markers_compared} markers over {result.frames_compared} frames; "
         f"coverage {shown} of the (frame, marker) samples"
     )
 
@@ -185,11 +193,11 @@ def options_in_short(options: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------- indicators
 
 
-def _lookup(entry: dict[str, Any] | None, key: str) -> Any:
-    value: Any = entry or {}
+def _lookup(entry: Indicators, key: str) -> float | None:
+    value: Any = entry
     for part in key.split("."):
-        value = value.get(part) if isinstance(value, dict) else None
-    return value
+        value = getattr(value, part)
+    return cast(float | None, value)
 
 
 def number(value: Any, digits: int) -> str:
@@ -201,17 +209,15 @@ def number(value: Any, digits: int) -> str:
     return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
-def _indicators(result: dict[str, Any]) -> str:
-    pooled = result.get("indicators") or {}
-    per_axis = result.get("per_axis") or {}
-    undefined = result.get("undefined") or {}
+def _indicators(result: ComparisonResult) -> str:
+    pooled, undefined = result.indicators, result.undefined
     rows = []
     for ind in _INDICATORS:
         cells = [number(_lookup(pooled, ind.key), ind.digits)]
-        cells += [number(_lookup(per_axis.get(axis), ind.key), ind.digits) for axis in AXES]
+        cells += [number(_lookup(result.per_axis.axis(axis), ind.key), ind.digits) for axis in AXES]
         why = undefined.get(ind.key)
         pooled_cell = (
-            f'<td class="num" title="{esc(why)}">{cells[0]}</td>'
+            f'<td class="num" title="{esc(why.value)}">{cells[0]}</td>'
             if why
             else f'<td class="num">{cells[0]}</td>'
         )
@@ -230,22 +236,21 @@ def _indicators(result: dict[str, Any]) -> str:
     )
 
 
-def _warnings(result: dict[str, Any]) -> str:
-    items = [esc(w) for w in result.get("warnings") or []]
-    mirror = result.get("mirror") or {}
-    if mirror.get("suspected"):
+def _warnings(result: ComparisonResult) -> str:
+    items = [esc(w) for w in result.warnings]
+    mirror = result.mirror
+    if mirror.suspected and mirror.best_axis is not None:
         items.append(
             esc(
-                f"A mirror image is suspected: with the candidate's {mirror.get('best_axis')} "
+                f"A mirror image is suspected: with the candidate's {mirror.best_axis} "
                 "axis negated the pooled r would be "
-                f"{number(_lookup(mirror, 'reflected.' + str(mirror.get('best_axis'))), 4)}."
+                f"{number(mirror.reflected.get(mirror.best_axis), 4)}."
             )
         )
-    if result.get("anticorrelated"):
+    if result.anticorrelated:
         items.append("The pooled r is negative: the movements run opposite ways.")
-    unmatched = result.get("unmatched") or {}
     for role in ("reference", "candidate"):
-        labels = unmatched.get(role) or []
+        labels: list[str] = getattr(result.unmatched, role)
         if labels:
             items.append(
                 f"Only in the {role}, not compared: " + esc(", ".join(str(x) for x in labels))
@@ -262,30 +267,30 @@ def _warnings(result: dict[str, Any]) -> str:
 # ------------------------------------------------------------------ per-marker bars
 
 
-def _marker_bars(result: dict[str, Any], choice: MarkerChoice) -> str:
-    per_marker = list(result.get("per_marker") or [])
+def _marker_bars(result: ComparisonResult, choice: MarkerChoice) -> str:
+    per_marker = result.per_marker
     chosen = set(choice.labels)
 
-    def bar(entry: dict[str, Any], measure: str) -> Bar:
-        label = str(entry["label"])
-        value = entry.get(measure)
+    def bar(entry: MarkerResult, measure: str) -> Bar:
+        label = entry.label
+        value: float | None = getattr(entry, measure)
         text = number(value, 4) if measure == "pearson" else number(value, 2) + " mm"
         tooltip = (
-            f"{label}: r {number(entry.get('pearson'), 4)}, RMSE "
-            f"{number(entry.get('rmse'), 2)} mm, {entry.get('frames')} frames compared"
+            f"{label}: r {number(entry.pearson, 4)}, RMSE "
+            f"{number(entry.rmse, 2)} mm, {entry.frames} frames compared"
         )
         return Bar(
             label=label,
-            value=value if isinstance(value, int | float) else None,
+            value=value,
             text=text,
             tooltip=tooltip,
             css_class="bar chosen" if label in chosen else "bar",
         )
 
-    def rank(measure: str, descending: bool) -> list[dict[str, Any]]:
-        defined = [e for e in per_marker if isinstance(e.get(measure), int | float)]
-        rest = [e for e in per_marker if not isinstance(e.get(measure), int | float)]
-        return sorted(defined, key=lambda e: float(e[measure]), reverse=descending) + rest
+    def rank(measure: str, descending: bool) -> list[MarkerResult]:
+        defined = [e for e in per_marker if getattr(e, measure) is not None]
+        rest = [e for e in per_marker if getattr(e, measure) is None]
+        return sorted(defined, key=lambda e: float(getattr(e, measure)), reverse=descending) + rest
 
     by_r = bar_chart(
         [bar(e, "pearson") for e in rank("pearson", descending=False)],
@@ -379,35 +384,33 @@ def _trajectories(
 # -------------------------------------------------------------------------- cycles
 
 
-def _cycles(cycles: dict[str, Any], choice: MarkerChoice) -> str:
+def _cycles(cycles: CyclesResult, choice: MarkerChoice, curves: Curves | None) -> str:
     return (
         "<section><h2>Cycles</h2>"
         + _cycles_found(cycles)
         + _cycle_summary(cycles)
         + _cycle_bars(cycles)
-        + _mean_cycles(cycles, choice)
+        + _mean_cycles(cycles, choice, curves)
         + "</section>"
     )
 
 
-def _cycles_found(cycles: dict[str, Any]) -> str:
+def _cycles_found(cycles: CyclesResult) -> str:
     parts = []
-    for role in ("reference", "candidate"):
-        found = cycles.get(role) or {}
-        parts.append(f"the {role} {esc(found.get('count'))} (from {esc(found.get('source', '?'))})")
+    for found, role in ((cycles.reference, "reference"), (cycles.candidate, "candidate")):
+        parts.append(f"the {role} {esc(found.count)} (from {esc(found.source)})")
     pairing = (
         "each candidate cycle against the reference's mean cycle"
-        if cycles.get("pairing") == "mean"
+        if cycles.pairing == "mean"
         else "cycles paired by their order"
     )
     return (
         f"<p>Cycles found: {'; '.join(parts)}. Compared {esc(pairing)}, each cycle "
-        f"time-normalised to {esc(cycles.get('points'))} points (0 to 100 %).</p>"
+        f"time-normalised to {esc(cycles.points)} points (0 to 100 %).</p>"
     )
 
 
-def _cycle_summary(cycles: dict[str, Any]) -> str:
-    summary = cycles.get("summary") or {}
+def _cycle_summary(cycles: CyclesResult) -> str:
     rows = []
     for key, name, unit, digits in (
         ("pearson", "Pearson r", "", 4),
@@ -415,12 +418,12 @@ def _cycle_summary(cycles: dict[str, Any]) -> str:
         ("rmse", "RMSE", "mm", 2),
         ("mae", "MAE", "mm", 2),
     ):
-        entry = summary.get(key) or {}
+        entry: Spread = getattr(cycles.summary, key)
         rows.append(
             f'<tr data-indicator="{esc(key)}"><th scope="row">{esc(name)}</th>'
-            f'<td class="num">{number(entry.get("mean"), digits)}</td>'
-            f'<td class="num">{number(entry.get("sd"), digits)}</td>'
-            f'<td class="num">{esc(entry.get("cycles"))}</td><td>{esc(unit or "—")}</td></tr>'
+            f'<td class="num">{number(entry.mean, digits)}</td>'
+            f'<td class="num">{number(entry.sd, digits)}</td>'
+            f'<td class="num">{esc(entry.cycles)}</td><td>{esc(unit or "—")}</td></tr>'
         )
     return (
         '<table class="indicators"><thead><tr><th>per cycle</th><th>mean</th><th>SD</th>'
@@ -428,29 +431,28 @@ def _cycle_summary(cycles: dict[str, Any]) -> str:
     )
 
 
-def _cycle_bars(cycles: dict[str, Any]) -> str:
-    most, least = cycles.get("most_similar"), cycles.get("least_similar")
-    found = (cycles.get("candidate") or {}).get("cycles") or []
+def _cycle_bars(cycles: CyclesResult) -> str:
+    most, least = cycles.most_similar, cycles.least_similar
+    found = cycles.candidate.cycles
     bars = []
-    for entry in cycles.get("per_cycle") or []:
-        index = entry.get("index")
+    for entry in cycles.per_cycle:
+        index = entry.index
         rank = "most" if index == most else "least" if index == least else None
-        text = number(entry.get("pearson"), 4)
+        text = number(entry.pearson, 4)
         if rank is not None:
             text += f" ({rank} similar)"
         where = ""
-        c = entry.get("candidate_cycle")
-        if isinstance(c, int) and 0 <= c < len(found):
-            start, duration = found[c].get("start_s"), found[c].get("duration_s")
+        c = entry.candidate_cycle
+        if 0 <= c < len(found):
+            start, duration = found[c].start_s, found[c].duration_s
             where = f"; candidate cycle {c} from {number(start, 2)} s for {number(duration, 2)} s"
-        value = entry.get("pearson")
         bars.append(
             Bar(
                 label=f"cycle {index}",
-                value=value if isinstance(value, int | float) else None,
+                value=entry.pearson,
                 text=text,
-                tooltip=f"cycle {index}: r {number(value, 4)}, RMSE "
-                f"{number(entry.get('rmse'), 2)} mm{where}",
+                tooltip=f"cycle {index}: r {number(entry.pearson, 4)}, RMSE "
+                f"{number(entry.rmse, 2)} mm{where}",
                 data={"data-index": str(index), **({"data-rank": rank} if rank else {})},
                 css_class=f"bar {rank}" if rank else "bar",
             )
@@ -463,21 +465,11 @@ def _cycle_bars(cycles: dict[str, Any]) -> str:
     )
 
 
-def _mean_cycle(values: Sequence[Sequence[float | None]] | None) -> np.ndarray | None:
-    if not values:
-        return None
-    return np.array(
-        [[math.nan if v is None else float(v) for v in point] for point in values],
-        dtype=np.float64,
-    ).reshape(-1, 3)
-
-
-def _mean_cycles(cycles: dict[str, Any], choice: MarkerChoice) -> str:
-    mean = cycles.get("mean_cycle") or {}
+def _mean_cycles(cycles: CyclesResult, choice: MarkerChoice, curves: Curves | None) -> str:
     figures = []
     for label in choice.labels:
-        ref = _mean_cycle((mean.get("reference") or {}).get(label))
-        cand = _mean_cycle((mean.get("candidate") or {}).get(label))
+        ref = None if curves is None else curves.mean_cycle("reference", label)
+        cand = None if curves is None else curves.mean_cycle("candidate", label)
         if ref is None or cand is None:
             continue
         percent = np.linspace(0.0, 100.0, len(ref))
@@ -501,9 +493,11 @@ def _mean_cycles(cycles: dict[str, Any], choice: MarkerChoice) -> str:
             f"<figcaption>{esc(label)}: mean cycle</figcaption>"
             f'<div class="multiples">{"".join(panels)}</div></figure>'
         )
+    if curves is None:
+        return '<h3>Mean cycles</h3><p class="muted">No mean cycles were stored.</p>'
     pairing = (
         "the reference's mean cycle against the mean of the candidate's cycles"
-        if cycles.get("pairing") == "mean"
+        if cycles.pairing == "mean"
         else "the mean of each recording's compared cycles"
     )
     return (

@@ -7,6 +7,7 @@ import uuid
 
 from sqlalchemy.orm import Session
 
+from services.comparison_results import read_curves
 from services.indicators.errors import NothingToCompare
 from services.options import parse_options
 from services.report.data import ReportInput, load_recording, load_report_input
@@ -25,15 +26,23 @@ def report_page(*, source: ReportInput, blobs: BlobStore, markers: str | None, l
     then: reading the arrays and drawing hold no connection). Raises
     ``UnknownMarkers`` before any blob is read.
     """
-    choice = choose_markers(source.result.get("per_marker") or [], markers)
+    choice = choose_markers(source.result.per_marker, markers)
     traces, missing = _traces(blobs, source, choice.labels)
-    return render_report(source, choice, traces, missing, links)
+    curves = None
+    if source.result.cycles is not None:
+        curves = read_curves(
+            blobs=blobs,
+            comparison_id=source.comparison_id,
+            algorithm_version=source.algorithm_version,
+            result=source.stored_result,
+        )
+    return render_report(source, choice, traces, missing, links, curves)
 
 
 def report_csv(*, session: Session, tenant_id: uuid.UUID, comparison_id: uuid.UUID) -> str:
     """The per-marker CSV. Raises ``ComparisonNotFound`` and ``ComparisonNotSucceeded``."""
     source = load_report_input(session=session, tenant_id=tenant_id, comparison_id=comparison_id)
-    return markers_csv(source.result.get("per_marker") or [])
+    return markers_csv(source.result.per_marker)
 
 
 def _traces(

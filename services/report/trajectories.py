@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -23,6 +22,7 @@ from services.analysis.selection import select_markers
 from services.c3d.recording import Recording
 from services.indicators.matching import pair_markers
 from services.options import ComparisonOptionsV2
+from services.results.model import ComparisonResult, LagAlignment, WindowFrames
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +46,7 @@ class Traces:
 def aligned_traces(
     reference: Recording,
     candidate: Recording,
-    result: dict[str, Any],
+    result: ComparisonResult,
     options: ComparisonOptionsV2,
     labels: Sequence[str],
 ) -> Traces:
@@ -70,18 +70,18 @@ def aligned_traces(
         # Without resampling frames pair index by index whatever the rates: the
         # candidate's frame j is drawn where the reference's frame j is.
         cand_rate = ref_rate
-    windows = result.get("window") or {}
-    ref_start, ref_stop = _window(windows.get("reference"), reference.frames)
-    cand_start, cand_stop = _window(windows.get("candidate"), candidate.frames)
+    windows = result.window
+    ref_start, ref_stop = _window(windows.reference if windows else None, reference.frames)
+    cand_start, cand_stop = _window(windows.candidate if windows else None, candidate.frames)
 
-    time = (result.get("alignment") or {}).get("time") or {}
-    mode = time.get("mode", "none")
+    time = result.alignment.time
+    mode = time.mode
     lag_s = 0.0
-    if mode == "lag":
-        lag_s = float(time.get("lag_s", time.get("lag_frames", 0) / ref_rate))
+    if isinstance(time, LagAlignment):
+        lag_s = time.lag_s
         note = (
             f"The candidate is shifted by the lag the comparison found "
-            f"({time.get('lag_frames', 0)} frames, {lag_s:.3f} s): its frame i + lag is drawn "
+            f"({time.lag_frames} frames, {lag_s:.3f} s): its frame i + lag is drawn "
             "at the reference's frame i."
         )
     elif mode in ("dtw", "cycles"):
@@ -120,10 +120,10 @@ def aligned_traces(
     return Traces(markers=tuple(traces), span_s=span, note=note)
 
 
-def _window(window: dict[str, Any] | None, frames: int) -> tuple[int, int]:
+def _window(window: WindowFrames | None, frames: int) -> tuple[int, int]:
     """The frames ``[start, stop)`` a result's window section kept (all without one)."""
     if not window:
         return 0, frames
-    start = int(window.get("start_frame", 0))
-    stop = int(window.get("end_frame", frames - 1)) + 1
+    start = window.start_frame
+    stop = window.end_frame + 1
     return max(0, min(start, frames - 1)), max(1, min(stop, frames))

@@ -20,6 +20,7 @@ import numpy as np
 from services.results.model import CurvesInfo
 
 FORMAT_VERSION: Final = 1
+CURVES_PREFIX: Final = "curves/"
 _JSON_DECIMALS: Final = 2  # mm: the float32 blob holds 0.01 mm at a few metres
 
 
@@ -29,7 +30,7 @@ class CurvesFormatError(ValueError):
 
 def curves_key(comparison_id: uuid.UUID, algorithm_version: str) -> str:
     """Where the curves of one result are stored: one blob per comparison and algorithm."""
-    return f"curves/{comparison_id}/{algorithm_version}.npz"
+    return f"{CURVES_PREFIX}{comparison_id}/{algorithm_version}.npz"
 
 
 @dataclass(frozen=True, slots=True, eq=False)

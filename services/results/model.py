@@ -10,7 +10,7 @@ marker, per cycle) and nothing per frame. Curves (each recording's mean cycle
 per marker, the DTW path) are a float32 blob beside it
 (``services.results.curves``), served by ``GET /v1/comparisons/{id}/curves``.
 Within a marker, ``per_axis`` holds each indicator as ``[x, y, z]``; numbers
-are kept to 12 significant digits (``significant``). Why a value is null is a
+are kept to 12 significant digits (``services.results.rounding``). Why a value is null is a
 short ``Reason`` code, keyed by the value's path (``"cmc"``,
 ``"per_axis.y.cmc"``; top level: ``"pooled.cmc"``...), with the prose in
 the README.
@@ -22,17 +22,14 @@ model for the report and the CLI.
 
 from __future__ import annotations
 
-import math
 from enum import StrEnum
 from typing import Annotated, Any, Final, Generic, Literal, TypeVar
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.options import ComparisonOptionsV2
 
 SCHEMA_VERSION: Final = 2
-SIGNIFICANT_DIGITS: Final = 12
 AXES: Final = ("x", "y", "z")
 
 
@@ -382,40 +379,3 @@ class ComparisonResult(_Model):
     def to_dict(self) -> dict[str, Any]:
         """The same JSON as Python objects (reasons as their code strings)."""
         return self.model_dump(mode="json")
-
-
-def significant(values: np.ndarray, digits: int = SIGNIFICANT_DIGITS) -> list[float | None]:
-    """``values`` rounded to ``digits`` significant digits, NaN and inf as None.
-
-    Vectorised: x = k 10^-n with k = rint(x 10^n); dividing the integer k by
-    10^n (both exact doubles for n <= 22) gives the double nearest k 10^-n,
-    whose shortest repr has at most ``digits`` digits.
-    """
-    x = np.asarray(values, dtype=np.float64).ravel()
-    finite = np.isfinite(x)
-    out = x.copy()
-    nonzero = finite & (x != 0.0)
-    if nonzero.any():
-        v = x[nonzero]
-        exponent = np.floor(np.log10(np.abs(v))).astype(np.int64)
-        n = digits - 1 - exponent
-        small = (n >= 0) & (n <= 22)
-        rounded = v.copy()
-        scale = 10.0 ** n[small].astype(np.float64)
-        rounded[small] = np.rint(v[small] * scale) / scale
-        big = (n < 0) & (n >= -22)
-        scale_big = 10.0 ** (-n[big]).astype(np.float64)
-        rounded[big] = np.rint(v[big] / scale_big) * scale_big
-        out[nonzero] = rounded
-    found: list[float | None] = out.tolist()
-    if not finite.all():
-        for i in np.flatnonzero(~finite).tolist():
-            found[i] = None
-    return found
-
-
-def significant_one(value: float | None) -> float | None:
-    """One number as ``significant`` rounds it."""
-    if value is None or not math.isfinite(value):
-        return None
-    return significant(np.array([value]))[0]
