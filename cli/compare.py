@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _value(value: float | None, reason: Reason | None, spec: str, unit: str = "") -> str:
     if value is None:
-        return f"n/a ({reason.value})" if reason else "n/a"
+        return f"n/a ({reason.value}: {reason.text})" if reason else "n/a"
     return number(value, spec) + unit
 
 
@@ -175,7 +175,11 @@ def _alignment(result: ComparisonResult) -> list[str]:
 def _reasons(undefined: dict[str, Reason]) -> str:
     # Last column, so one long list does not widen every row; only for the
     # columns shown (``undefined`` also explains the per-axis values).
-    return "; ".join(f"{name}: {undefined[name].value}" for name in _SHOWN if name in undefined)
+    return "; ".join(
+        f"{name}: {undefined[name].value} ({undefined[name].text})"
+        for name in _SHOWN
+        if name in undefined
+    )
 
 
 def _listing(title: str, items: list[str]) -> list[str]:

@@ -104,6 +104,7 @@ def test_readable_compare_shows_units_and_a_row_per_marker(
 
 def test_an_undefined_indicator_reads_n_a_with_its_reason() -> None:
     from cli.compare import render
+    from services.results.legacy import read_result
 
     axis = {"pearson": None, "mse": 0.0, "rmse": 0.0}
     result = {
@@ -126,11 +127,12 @@ def test_an_undefined_indicator_reads_n_a_with_its_reason() -> None:
         "reference": {"frames": 10, "rate_hz": 100.0, "markers": 1},
         "candidate": {"frames": 10, "rate_hz": 100.0, "markers": 1},
     }
-    lines = render(result, reference=Path("a.c3d"), candidate=Path("b.c3d"))
+    # A result as schema 1 stored it, read through the typed reader: prose becomes its code.
+    lines = render(read_result(result), reference=Path("a.c3d"), candidate=Path("b.c3d"))
     assert any(line.startswith("pearson r  n/a") for line in lines)
     ankle = next(line for line in lines if line.strip().startswith("LANK"))
     assert ankle.split()[1] == "n/a"
-    assert ankle.endswith("pearson: the marker does not move")
+    assert ankle.endswith("pearson: both_still (neither recording moves there (zero variance))")
 
 
 def test_inspect_json_is_the_recording_summary_with_gap_runs(
@@ -246,4 +248,4 @@ def test_summary_gives_the_reason_for_an_undefined_per_axis_r(
     capsys.readouterr()
     assert main(["compare", str(flat), str(flat)]) == 0
     y_row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  y "))
-    assert "r n/a (no marker moves along y in either recording" in y_row
+    assert "r n/a (both_still: neither recording moves there (zero variance))" in y_row

@@ -27,6 +27,7 @@ _PROSE: tuple[tuple[tuple[str, ...], Reason], ...] = (
     (("neither", "in either"), Reason.BOTH_STILL),
     (("reference marker",), Reason.REFERENCE_STILL),
     (("candidate marker",), Reason.CANDIDATE_STILL),
+    (("move", "zero variance"), Reason.BOTH_STILL),
 )
 
 
@@ -105,7 +106,15 @@ def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
         for point in (data.get("set_aside") or {}).get(role) or []:
             grouped.setdefault(point["reason"], []).append(point["label"])
         set_aside[role] = grouped
+    empty: dict[str, Any] = {"reference": [], "candidate": []}
     found = {
+        "unmatched": empty,
+        "reference": {},
+        "candidate": {},
+        "anticorrelated": False,
+        "coverage": 0.0,
+        "frames_compared": 0,
+        "markers_compared": len(per_marker),
         **data,
         "schema_version": 2,
         "algorithm_version": data.get("algorithm_version") or "paper-1",

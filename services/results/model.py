@@ -47,6 +47,27 @@ class Reason(StrEnum):
     NONE_DEFINED = "none_defined"  # a mean over channels none of which is defined
     OVERFLOW = "overflow"  # the sums overflow float64
 
+    @property
+    def text(self) -> str:
+        """The sentence for people (the README's table holds the same)."""
+        return REASON_TEXT[self]
+
+
+REASON_TEXT: Final[dict[Reason, str]] = {
+    Reason.NO_SAMPLES: "no sample counts: the marker is never present in both recordings "
+    "(or every marker with weight > 0 is absent)",
+    Reason.ONE_SAMPLE: "only 1 sample counts: a correlation needs at least 2",
+    Reason.REFERENCE_STILL: "the reference does not move there (zero variance)",
+    Reason.CANDIDATE_STILL: "the candidate does not move there (zero variance)",
+    Reason.BOTH_STILL: "neither recording moves there (zero variance)",
+    Reason.NO_RANGE: "the reference's range of motion is 0: no percentage of it",
+    Reason.NO_CYCLE_VARIANCE: "neither recording varies within a cycle (zero total variance)",
+    Reason.COMPLEX: "the CMC is complex: the variance between the recordings exceeds the "
+    "total variance (opposite or uncorrelated curves)",
+    Reason.NONE_DEFINED: "undefined wherever it would be averaged from (see per_axis)",
+    Reason.OVERFLOW: "too large for float64 (the coordinates overflow the sums)",
+}
+
 
 Num = float | None
 T = TypeVar("T")

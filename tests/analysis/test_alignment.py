@@ -49,7 +49,7 @@ def _trimmed(recording: Recording, frames: int) -> Recording:
 
 
 def _run(reference: Recording, candidate: Recording, **options: Any) -> dict[str, Any]:
-    return analyse(reference, candidate, parse_options(options))
+    return analyse(reference, candidate, parse_options(options)).to_dict()
 
 
 @pytest.mark.parametrize("path", [TREADMILL, GAIT_240HZ], ids=lambda p: p.name)

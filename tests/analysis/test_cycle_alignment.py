@@ -57,21 +57,23 @@ def test_two_parts_of_one_cyclic_recording_agree_once_cycles_are_aligned(
     first, second = _halves(path, split)
 
     default = analyse(first, second, parse_options({}))
-    cycles = analyse(first, second, parse_options({"cycles": {"mode": "auto"}}))["cycles"]
+    cycles = analyse(first, second, parse_options({"cycles": {"mode": "auto"}})).cycles
+    assert cycles is not None
 
-    assert cycles["reference"]["source"] == cycles["candidate"]["source"] == source
-    per_cycle = [c["pearson"] for c in cycles["per_cycle"]]
-    assert len(per_cycle) == cycles["candidate"]["count"] >= 2
+    assert cycles.reference.source == cycles.candidate.source == source
+    per_cycle = [c.pearson for c in cycles.per_cycle if c.pearson is not None]
+    assert len(per_cycle) == cycles.candidate.count >= 2
     mean_r = sum(per_cycle) / len(per_cycle)
-    assert cycles["summary"]["pearson"]["mean"] == pytest.approx(mean_r, rel=1e-12)
-    r_default = default["indicators"]["pearson"]
+    assert cycles.summary.pearson.mean == pytest.approx(mean_r, rel=1e-12)
+    r_default = default.indicators.pearson
+    assert r_default is not None
     # Frame by frame the two parts are out of phase: far below, often near 0 or negative.
     assert r_default < mean_r - 0.5
     if floor is not None:
         assert mean_r > floor
     report(
         f"cycles, {path.rsplit('/', 1)[1]} split at {split:.2f}: r frame by frame "
-        f"{r_default:+.3f}; {cycles['reference']['count']} and {cycles['candidate']['count']} "
+        f"{r_default:+.3f}; {cycles.reference.count} and {cycles.candidate.count} "
         f"cycles ({source}), mean per-cycle r {mean_r:.4f}"
     )
 
@@ -90,8 +92,8 @@ def _aligned_r(reference: str, candidate: str) -> float:
         load_recording(CORPUS / candidate),
         parse_options(ALIGNED),
     )
-    mean: float = result["cycles"]["summary"]["pearson"]["mean"]
-    return mean
+    assert result.cycles is not None and result.cycles.summary.pearson.mean is not None
+    return result.cycles.summary.pearson.mean
 
 
 def test_repetitions_of_one_movement_rank_above_two_different_movements(
@@ -118,9 +120,9 @@ def test_walking_both_ways_needs_the_spatial_alignment() -> None:
     # S4-AMGait03 and 04 walk in opposite directions: frame by frame r is about
     # -1; cycles alone fix the phase, the rigid fit the direction.
     a, b = (load_recording(CORPUS / path) for path in S4_GAIT[:2])
-    default = analyse(a, b, parse_options({}))["indicators"]["pearson"]
-    cycles_only = analyse(a, b, parse_options({"cycles": {"mode": "auto"}}))
-    rigid = analyse(a, b, parse_options(ALIGNED))
+    default = analyse(a, b, parse_options({})).to_dict()["indicators"]["pearson"]
+    cycles_only = analyse(a, b, parse_options({"cycles": {"mode": "auto"}})).to_dict()
+    rigid = analyse(a, b, parse_options(ALIGNED)).to_dict()
     assert default < -0.9
     assert cycles_only["cycles"]["summary"]["pearson"]["mean"] < 0.0
     assert rigid["cycles"]["summary"]["pearson"]["mean"] > 0.99

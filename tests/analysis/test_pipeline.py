@@ -32,25 +32,30 @@ def _rower(seed: int = 1, **kwargs: Any) -> Recording:
 
 
 def _run(reference: Recording, candidate: Recording, **options: Any) -> dict[str, Any]:
-    return analyse(reference, candidate, parse_options(options))
+    return analyse(reference, candidate, parse_options(options)).to_dict()
+
+
+def _digits12(value: float) -> float:
+    return float(f"{value:.12g}")
 
 
 def test_default_options_give_the_papers_result_and_the_fuller_indicators_beside_it() -> None:
     reference, candidate = _rower(1), _rower(2, variability=0.03)
     paper = compare(reference, candidate).to_dict()
     result = _run(reference, candidate)
-    for key in ("frames_compared", "markers_compared", "coverage", "warnings", "unmatched"):
+    for key in ("frames_compared", "markers_compared", "warnings", "unmatched"):
         assert result[key] == paper[key]
+    # The result keeps the paper's own numbers to 12 significant digits, exactly.
+    assert result["coverage"] == _digits12(paper["coverage"])
     for key in ("pearson", "mse", "rmse"):
-        assert result["indicators"][key] == paper["indicators"][key]
+        assert result["indicators"][key] == _digits12(paper["indicators"][key])
     for got, want in zip(result["per_marker"], paper["per_marker"], strict=True):
-        assert (got["label"], got["pearson"], got["mse"]) == (
-            want["label"],
-            want["pearson"],
-            want["mse"],
-        )
+        assert got["label"] == want["label"]
+        assert got["pearson"] == _digits12(want["pearson"])
+        assert got["mse"] == _digits12(want["mse"])
         assert {"mae", "cmc", "linear_fit", "rmse_pct_rom"} <= got.keys()
-    assert result["alignment"] == {"time": {"mode": "none"}, "space": {"mode": "none"}}
+    n = paper["frames_compared"]
+    assert result["alignment"] == {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}}
 
 
 def test_rigid_alignment_undoes_a_rotation_and_reports_it() -> None:

@@ -83,7 +83,8 @@ def test_upload_find_compare_wait_and_read_the_result(client: C3DSimClient, tmp_
     assert done.indicators is not None and result.indicators.pearson == done.indicators.pearson
     assert result.markers_compared == len(result.per_marker) > 0
     assert {m.label for m in result.per_marker} <= set(reference.markers)
-    assert set(result.per_marker[0].per_axis) == {"x", "y", "z"}
+    assert len(result.per_marker[0].per_axis.pearson) == 3  # [x, y, z]
+    assert result.schema_version == 2 and result.algorithm_version == done.algorithm_version
     assert [c.id for c in client.list_comparisons(recording_id=reference.id)] == [comparison.id]
 
 

@@ -69,8 +69,8 @@ def test_submit_wait_and_results_in_every_format(
         expected = {
             "pearson": marker["pearson"], "mse": marker["mse"], "rmse": marker["rmse"],
             "frames": marker["frames"],
-            **{f"{name}_{axis}": marker["per_axis"][axis][name]
-               for axis in "xyz" for name in ("pearson", "mse")},
+            **{f"{name}_{axis}": marker["per_axis"][name][a]
+               for a, axis in enumerate("xyz") for name in ("pearson", "mse")},
         }  # fmt: skip
         for column, value in expected.items():
             if value is None:
@@ -129,6 +129,7 @@ def test_an_unknown_comparison_is_the_services_404(
 def test_an_undefined_value_is_an_empty_csv_cell() -> None:
     from cli.remote import csv_rows
 
+    # A schema-1 result (per-axis objects), read through the typed reader.
     rows = csv_rows(
         {"per_marker": [{"label": "LASI", "pearson": None, "mse": 0.1, "rmse": math.sqrt(0.1),
                          "frames": 3, "per_axis": {"x": {"pearson": None, "mse": 0.2}}}]}

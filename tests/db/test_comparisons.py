@@ -103,6 +103,10 @@ def _markers(session: Session, result: ComparisonResultRow) -> list[tuple[object
     return [tuple(row) for row in session.execute(query)]
 
 
+def _digits12(value: float | None) -> float | None:
+    return None if value is None else float(f"{value:.12g}")
+
+
 def test_a_run_stores_what_compare_finds_on_the_same_files(
     session: Session,
     session_factory: sessionmaker[Session],
@@ -122,11 +126,12 @@ def test_a_run_stores_what_compare_finds_on_the_same_files(
     expected = compare(reference, candidate)
     assert comparison.status == "succeeded" and comparison.attempts == 1
     assert comparison.algorithm_version == ALGORITHM_VERSION
+    # The stored numbers are the paper's to 12 significant digits, as the result holds them.
     assert (comparison.pearson, comparison.mse, comparison.rmse, comparison.coverage) == (
-        expected.pearson,
-        expected.mse_mm2,
-        expected.rmse_mm,
-        expected.coverage,
+        _digits12(expected.pearson),
+        _digits12(expected.mse_mm2),
+        _digits12(expected.rmse_mm),
+        _digits12(expected.coverage),
     )
     assert (comparison.frames_compared, comparison.markers_compared) == (
         expected.frames_compared,
@@ -140,14 +145,16 @@ def test_a_run_stores_what_compare_finds_on_the_same_files(
     )
     assert result is not None
     analysed = analyse(reference, candidate, parse_options({}))
-    assert result.result == {**analysed, "algorithm_version": ALGORITHM_VERSION}
-    assert result.pearson == expected.pearson and result.mse == expected.mse_mm2
+    assert result.result == analysed.to_dict()
+    assert result.result["algorithm_version"] == ALGORITHM_VERSION
+    assert result.pearson == _digits12(expected.pearson)
+    assert result.mse == _digits12(expected.mse_mm2)
     assert result.ezc3d_version == "1.7.2" and result.numpy_version
     assert result.duration_ms > 0
     markers = _markers(session, result)
     assert len(markers) == expected.markers_compared == 25
     assert markers == [
-        (position, marker.label, marker.pearson)
+        (position, marker.label, _digits12(marker.pearson))
         for position, marker in enumerate(expected.per_marker)
     ]
 

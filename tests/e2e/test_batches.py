@@ -199,7 +199,8 @@ def test_a_recompute_batch_keeps_the_old_result_beside_the_current_one(
         """
         UPDATE comparison_results
         SET algorithm_version = 'paper-1', computed_at = computed_at - interval '1 day',
-            result = jsonb_set(result, '{algorithm_version}', '"paper-1"'), pearson = 0.5
+            result = jsonb_set(result::jsonb, '{algorithm_version}', '"paper-1"')::json,
+            pearson = 0.5
         WHERE comparison_id = ANY(CAST(:ids AS uuid[]))
         """,
         ids=ids,

@@ -26,10 +26,14 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def _core_result(body: dict[str, Any]) -> dict[str, Any]:
-    """The API's result without what the service adds to the core's JSON."""
+    """The API's result, which names the algorithm version its comparison says."""
     result = dict(body["result"])
-    assert result.pop("algorithm_version") == body["algorithm_version"] == ALGORITHM_VERSION
+    assert result["algorithm_version"] == body["algorithm_version"] == ALGORITHM_VERSION
     return result
+
+
+def _digits12(value: float | None) -> float | None:
+    return None if value is None else float(f"{value:.12g}")
 
 
 def _extends(actual: Any, expected: Any, path: str = "result") -> None:
@@ -68,15 +72,26 @@ def test_comparison_goes_from_queued_to_succeeded_with_the_core_indicators(
     assert done["error"] is None
     reference, candidate = read_c3d(reference_file), read_c3d(candidate_file)
     expected = compare(reference, candidate).to_dict()
-    # Default options: the paper's result, every number of it, and more beside it.
-    _extends(_core_result(done), expected)
-    assert _core_result(done) == analyse(reference, candidate, parse_options({}))
+    # Default options: the paper's result, every number of it (to 12 significant
+    # digits), and more beside it.
+    served = _core_result(done)
+    for key in ("frames_compared", "markers_compared", "unmatched", "warnings"):
+        assert served[key] == expected[key], key
+    for key in ("pearson", "mse", "rmse"):
+        assert served["indicators"][key] == _digits12(expected["indicators"][key])
+        for axis in ("x", "y", "z"):
+            assert served["per_axis"][axis][key] == _digits12(expected["per_axis"][axis][key])
+    for got, want in zip(served["per_marker"], expected["per_marker"], strict=True):
+        assert (got["label"], got["frames"]) == (want["label"], want["frames"])
+        for key in ("pearson", "mse", "rmse"):
+            assert got[key] == _digits12(want[key]), (got["label"], key)
+    assert served == analyse(reference, candidate, parse_options({})).to_dict()
     assert done["result"]["options"] == validate_options({})
     assert done["indicators"] == {
-        "pearson": expected["indicators"]["pearson"],
-        "mse": expected["indicators"]["mse"],
-        "rmse": expected["indicators"]["rmse"],
-        "coverage": expected["coverage"],
+        "pearson": _digits12(expected["indicators"]["pearson"]),
+        "mse": _digits12(expected["indicators"]["mse"]),
+        "rmse": _digits12(expected["indicators"]["rmse"]),
+        "coverage": _digits12(expected["coverage"]),
         "frames_compared": expected["frames_compared"],
         "markers_compared": expected["markers_compared"],
     }
@@ -278,8 +293,8 @@ def test_a_comparison_with_options_states_them_and_its_algorithm_version(
     assert result["algorithm_version"] == ALGORITHM_VERSION == done["algorithm_version"]
     assert result["options"] == validate_options(options)
     reference, candidate = read_c3d(reference_file), read_c3d(candidate_file)
-    expected = analyse(reference, candidate, parse_options(options))
-    assert result == {**expected, "algorithm_version": ALGORITHM_VERSION}
+    expected = analyse(reference, candidate, parse_options(options)).to_dict()
+    assert result == expected
     assert result["alignment"]["time"]["mode"] == "lag"
     assert done["indicators"]["pearson"] == expected["indicators"]["pearson"]
 

@@ -20,7 +20,6 @@ import pytest
 
 from services.analysis.pipeline import analyse
 from services.c3d import read_c3d
-from services.comparison_runs import ALGORITHM_VERSION
 from services.options import parse_options
 from tests.conftest import CORPUS
 from tests.e2e.client import keyed_client, make_key, upload, wait_for_batch
@@ -121,10 +120,7 @@ def test_two_workers_on_s3_share_a_batch_and_do_each_comparison_once(
     for row in rows:
         key = (by_id[str(row.reference_id)], by_id[str(row.candidate_id)])
         if key not in expected:
-            expected[key] = {
-                **analyse(recordings[key[0]], recordings[key[1]], options),
-                "algorithm_version": ALGORITHM_VERSION,
-            }
+            expected[key] = analyse(recordings[key[0]], recordings[key[1]], options).to_dict()
         assert row.result == expected[key], key
     assert len(expected) == 40
     report(

@@ -16,10 +16,22 @@ from services.c3d.recording import Recording
 from services.options import parse_options
 from services.report.errors import UnknownMarkers
 from services.report.markers import CSV_COLUMNS, choose_markers, least_similar, markers_csv
+from services.results.model import MarkerResult
 
 
-def _entry(label: str, pearson: float | None, rmse: float | None) -> dict[str, Any]:
-    return {"label": label, "pearson": pearson, "rmse": rmse}
+def _entry(label: str, pearson: float | None, rmse: float | None, frames: int = 0) -> MarkerResult:
+    none3 = [None, None, None]
+    fit = {"a1": none3, "a0": none3, "r2": none3}
+    axes = {key: none3 for key in ("pearson", "mse", "mae", "rmse_pct_rom", "cmc")}
+    return MarkerResult.model_validate(
+        {
+            "label": label,
+            "pearson": pearson,
+            "rmse": rmse,
+            "frames": frames,
+            "per_axis": {**axes, "linear_fit": fit},
+        }
+    )
 
 
 def test_least_similar_orders_by_r_then_by_the_larger_rmse() -> None:
@@ -54,15 +66,19 @@ def result(treadmill: Recording, hostile_treadmill: Recording) -> dict[str, Any]
     moved[..., 0] += 5.0
     moved[..., 2] += 3.0 * math.sqrt(2) * np.sin(np.arange(len(moved))[:, None] / 7.0)
     candidate = dataclasses.replace(hostile_treadmill, positions_mm=moved)
-    return analyse(hostile_treadmill, candidate, parse_options({}))
+    return analyse(hostile_treadmill, candidate, parse_options({})).to_dict()
 
 
 def _cell(value: Any) -> str:
     return "" if value is None else repr(float(value))
 
 
+def _markers(result: dict[str, Any]) -> list[MarkerResult]:
+    return [MarkerResult.model_validate(entry) for entry in result["per_marker"]]
+
+
 def test_csv_rows_are_the_results_per_marker_numbers(result: dict[str, Any]) -> None:
-    rows = list(csv.DictReader(io.StringIO(markers_csv(result["per_marker"]))))
+    rows = list(csv.DictReader(io.StringIO(markers_csv(_markers(result)))))
     assert tuple(rows[0]) == CSV_COLUMNS
     assert len(rows) == len(result["per_marker"]) == 62
     for row, entry in zip(rows, result["per_marker"], strict=True):
@@ -72,11 +88,11 @@ def test_csv_rows_are_the_results_per_marker_numbers(result: dict[str, Any]) -> 
             assert row[name] == _cell(entry[name]), name
         for name in ("a1", "a0", "r2"):
             assert row[name] == _cell(entry["linear_fit"][name]), name
-        for axis in "xyz":
-            values = entry["per_axis"][axis]
+        values = entry["per_axis"]
+        for a, axis in enumerate("xyz"):
             for name in ("pearson", "mse", "mae", "rmse_pct_rom", "cmc"):
-                assert row[f"{axis}_{name}"] == _cell(values.get(name)), (axis, name)
-            assert row[f"{axis}_r2"] == _cell(values["linear_fit"]["r2"])
+                assert row[f"{axis}_{name}"] == _cell(values[name][a]), (axis, name)
+            assert row[f"{axis}_r2"] == _cell(values["linear_fit"]["r2"][a])
     # The 5 mm shift along x is all of x's error: every marker's x MSE is 25 mm².
     assert all(float(row["x_mse"]) == pytest.approx(25.0, rel=1e-9) for row in rows)
     assert all(float(row["x_pearson"]) == pytest.approx(1.0, abs=1e-12) for row in rows)
@@ -85,14 +101,14 @@ def test_csv_rows_are_the_results_per_marker_numbers(result: dict[str, Any]) -> 
 
 
 def test_csv_cells_read_back_to_the_same_doubles(result: dict[str, Any]) -> None:
-    rows = list(csv.DictReader(io.StringIO(markers_csv(result["per_marker"]))))
+    rows = list(csv.DictReader(io.StringIO(markers_csv(_markers(result)))))
     for row, entry in zip(rows, result["per_marker"], strict=True):
         assert float(row["pearson"]) == entry["pearson"]
         assert float(row["rmse"]) == entry["rmse"]
 
 
 def test_a_label_a_spreadsheet_would_run_is_quoted() -> None:
-    text = markers_csv([{"label": "=HYPERLINK(1)", "pearson": 1.0, "frames": 3}])
+    text = markers_csv([_entry("=HYPERLINK(1)", 1.0, None, frames=3)])
     row = next(csv.DictReader(io.StringIO(text)))
     assert row["label"] == "'=HYPERLINK(1)"
     assert row["pearson"] == "1.0" and row["mse"] == "" and row["frames"] == "3"

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.analysis.pipeline import analyse
+from services.analysis.pipeline import analyse, analyse_with_curves
 from services.c3d.recording import Recording
 from services.options import parse_options
 from services.report.data import RecordingInfo, ReportInput
@@ -33,20 +33,23 @@ def _page(
     markers: str | None = None,
     filename: str = "walk.c3d",
 ) -> tuple[str, dict[str, Any]]:
-    result = analyse(reference, candidate, parse_options(options))
-    choice = choose_markers(result["per_marker"], markers)
+    analysed = analyse_with_curves(reference, candidate, parse_options(options))
+    result = analysed.result
+    choice = choose_markers(result.per_marker, markers)
     traces = aligned_traces(reference, candidate, result, parse_options(options), choice.labels)
     source = ReportInput(
         comparison_id=uuid.UUID(int=7),
         created_at=WHEN,
         computed_at=WHEN,
-        algorithm_version="c3dsim-2",
+        algorithm_version=result.algorithm_version,
         options=options,
         result=result,
+        stored_result=result.to_dict(),
         reference=RecordingInfo(uuid.UUID(int=1), filename=filename, subject="<i>anna</i>"),
         candidate=RecordingInfo(uuid.UUID(int=2), filename="other.c3d"),
     )
-    return render_report(source, choice, traces, None, LINKS), result
+    page = render_report(source, choice, traces, None, LINKS, analysed.curves)
+    return page, result.to_dict()
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +155,7 @@ def test_a_lag_comparison_draws_the_candidate_shifted_onto_the_reference(
     candidate = dataclasses.replace(treadmill, positions_mm=treadmill.positions_mm[12:].copy())
     options = parse_options({"time": {"mode": "lag"}})
     result = analyse(treadmill, candidate, options)
-    assert result["alignment"]["time"]["lag_frames"] == -12
+    assert result.to_dict()["alignment"]["time"]["lag_frames"] == -12
     traces = aligned_traces(treadmill, candidate, result, options, ["LASIS", "RASIS"])
     assert traces.span_s == pytest.approx((0.12, (treadmill.frames - 1) / 100.0))
     for trace in traces.markers:

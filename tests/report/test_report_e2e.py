@@ -215,12 +215,12 @@ def test_csv_rows_are_the_results_per_marker_values(
             assert _number(row[name]) == entry[name], name
         for name in ("a1", "a0", "r2"):
             assert _number(row[name]) == entry["linear_fit"][name], name
-        for axis in "xyz":
-            values = entry["per_axis"][axis]
+        values = entry["per_axis"]  # each indicator as [x, y, z]
+        for a, axis in enumerate("xyz"):
             for name in ("pearson", "mse", "mae", "rmse_pct_rom", "cmc"):
-                assert _number(row[f"{axis}_{name}"]) == values[name], (axis, name)
+                assert _number(row[f"{axis}_{name}"]) == values[name][a], (axis, name)
             for name in ("a1", "a0", "r2"):
-                assert _number(row[f"{axis}_{name}"]) == values["linear_fit"][name]
+                assert _number(row[f"{axis}_{name}"]) == values["linear_fit"][name][a]
     # An undefined value is an empty cell: the ankles' r, which never moved.
     ankles = [row for row in rows if row["label"] in ("LANK", "RANK")]
     assert len(ankles) == 2 and all(row["pearson"] == "" for row in ankles)
