@@ -52,9 +52,10 @@ def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
             "cmc": rows[_CMC][c],
             "linear_fit": {"a1": rows[_A1][c], "a0": rows[_A0][c], "r2": rows[_R2][c]},
         }
-        # A marker's per-axis RMSE is sqrt(mse), not stored: nor is its reason.
+        # A marker's per-axis RMSE is sqrt(mse), not stored: nor is its reason. Codes
+        # as text: pydantic validates an enum's value several times faster than the member.
         entry["undefined"] = {
-            path: reason
+            path: reason.value
             for path, reason in marker.undefined.items()
             if not (path.startswith("per_axis.") and path.endswith(".rmse"))
         }
@@ -69,7 +70,7 @@ def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
         "per_marker": per_marker,
         # The pooled level's own paths lose their prefix: "cmc", "per_axis.x.cmc", "mirror...".
         "undefined": {
-            path.removeprefix("pooled."): reason for path, reason in found.undefined.items()
+            path.removeprefix("pooled."): reason.value for path, reason in found.undefined.items()
         },
         "mirror": {
             "pearson": reflected[0],

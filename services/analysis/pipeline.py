@@ -557,7 +557,7 @@ def _cycles_section(
                 "rmse": rmse,
                 "mae": mae,
                 "samples": pooled[g].samples,
-                "undefined": dict(pooled[g].undefined),
+                "undefined": {key: r.value for key, r in pooled[g].undefined.items()},
             }
         )
     summary: dict[str, Any] = {}

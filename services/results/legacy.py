@@ -108,6 +108,8 @@ def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
         set_aside[role] = grouped
     empty: dict[str, Any] = {"reference": [], "candidate": []}
     found = {
+        "indicators": {},
+        "per_axis": dict.fromkeys(AXES, {}),
         "unmatched": empty,
         "reference": {},
         "candidate": {},

@@ -11,29 +11,35 @@ SIGNIFICANT_DIGITS: Final = 12
 
 
 def significant(values: np.ndarray, digits: int = SIGNIFICANT_DIGITS) -> list[float | None]:
-    """``values`` rounded to ``digits`` significant digits, NaN and inf as None.
+    """``values`` rounded to ``digits`` significant digits (as ``float(f"{x:.12g}")``), NaN and
+    inf as None.
 
     Vectorised: x = k 10^-n with k = rint(x 10^n); dividing the integer k by
-    10^n (both exact doubles for n <= 22) gives the double nearest k 10^-n,
-    whose shortest repr has at most ``digits`` digits.
+    10^n (both exact doubles for 0 <= n <= 22) gives the double nearest k 10^-n,
+    whose shortest repr has at most ``digits`` digits. The few values this
+    cannot settle exactly (a product within rounding of a half, or an n out of
+    that range) are formatted one by one.
     """
     x = np.asarray(values, dtype=np.float64).ravel()
     finite = np.isfinite(x)
     out = x.copy()
     nonzero = finite & (x != 0.0)
+    exact = np.ones(len(x), dtype=bool)
     if nonzero.any():
         v = x[nonzero]
         exponent = np.floor(np.log10(np.abs(v))).astype(np.int64)
         n = digits - 1 - exponent
-        small = (n >= 0) & (n <= 22)
-        rounded = v.copy()
-        scale = 10.0 ** n[small].astype(np.float64)
-        rounded[small] = np.rint(v[small] * scale) / scale
-        big = (n < 0) & (n >= -22)
-        scale_big = 10.0 ** (-n[big]).astype(np.float64)
-        rounded[big] = np.rint(v[big] / scale_big) * scale_big
+        fits = (n >= 0) & (n <= 22)
+        scaled = v * 10.0 ** np.where(fits, n, 0).astype(np.float64)
+        k = np.rint(scaled)
+        # A product this close to a half may have been rounded across it.
+        settled = fits & (np.abs(np.abs(scaled - np.trunc(scaled)) - 0.5) > 1e-6)
+        rounded = np.where(settled, k / 10.0 ** np.where(fits, n, 0).astype(np.float64), v)
         out[nonzero] = rounded
+        exact[np.flatnonzero(nonzero)[~settled]] = False
     found: list[float | None] = list(out.tolist())
+    for i in np.flatnonzero(~exact).tolist():
+        found[i] = float(f"{x[i]:.{digits}g}")
     if not finite.all():
         for i in np.flatnonzero(~finite).tolist():
             found[i] = None

@@ -1,0 +1,140 @@
+"""The result's pieces on their own: the kernel's new sums, the rounding, the reasons, the curves."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from services.analysis.measures import (
+    COMPLEX,
+    NO_SAMPLES,
+    NO_WEIGHTED_SAMPLES,
+    ONE_SAMPLE,
+    OVERFLOW,
+    describe,
+    stack_sums,
+)
+from services.indicators.breakdown import NO_FRAMES
+from services.indicators.kernel import marker_sums
+from services.results.curves import Curves, CurvesFormatError
+from services.results.legacy import reason_of
+from services.results.model import REASON_TEXT, ComparisonResult, Reason
+from services.results.rounding import significant
+
+
+def _pair(seed: int, cycles: int, frames: int, markers: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-900, 900, (1, 1, markers, 3)) + rng.normal(0, 40, (cycles, frames, markers, 3))
+    y = 1.1 * x + rng.normal(3, 5, x.shape)
+    x[0, 3:9, 1] = np.nan  # a gap in one cycle
+    y[-1, 10:12, 2, 0] = np.inf
+    return x, y
+
+
+def test_the_kernels_per_cycle_sums_are_each_cycles_own_two_pass_sums() -> None:
+    x, y = _pair(1, cycles=4, frames=30, markers=3)
+    sums = stack_sums(x, y)
+    for g in range(4):
+        ok = np.isfinite(x[g]).all(axis=-1) & np.isfinite(y[g]).all(axis=-1)  # (F, M)
+        for m in range(3):
+            xs, ys = x[g][ok[:, m], m], y[g][ok[:, m], m]  # (n, 3)
+            assert sums.cycle_counts[g, m] == len(xs)
+            dx, dy = xs - xs.mean(axis=0), ys - ys.mean(axis=0)
+            expected = [
+                ((xs - ys) ** 2).sum(axis=0),
+                np.abs(xs - ys).sum(axis=0),
+                (dx * dy).sum(axis=0),
+                (dx * dx).sum(axis=0),
+                (dy * dy).sum(axis=0),
+            ]
+            for k, want in enumerate(expected):
+                assert sums.cycle_sums_mm2[k, g, m] == pytest.approx(want, rel=1e-12), (g, m, k)
+            assert sums.cycle_means_mm[g, m, :3] == pytest.approx(xs.mean(axis=0), rel=1e-12)
+    # The whole-run sums beside them: the range of the reference and Σ|x - y|.
+    ok = np.isfinite(x).all(axis=-1) & np.isfinite(y).all(axis=-1)
+    for m in range(3):
+        xs, ys = x[ok[..., m], m], y[ok[..., m], m]
+        assert sums.rom_mm[m] == pytest.approx(xs.max(axis=0) - xs.min(axis=0), rel=1e-15)
+        assert sums.abs_diff_mm[m] == pytest.approx(np.abs(xs - ys).sum(axis=0), rel=1e-12)
+
+
+def test_one_cycle_leaves_the_papers_sums_as_they_were() -> None:
+    x, y = _pair(2, cycles=1, frames=200, markers=4)
+    columns = np.arange(4, dtype=np.uintp)
+    one = marker_sums(x[0], y[0], columns, columns, 200)
+    split = marker_sums(x[0], y[0], columns, columns, 200, cycles=5)
+    # Cutting into cycles adds per-cycle sums and changes no bit of the whole-run ones.
+    assert np.array_equal(one.sums_mm2, split.sums_mm2)
+    assert np.array_equal(one.counts, split.counts)
+    assert np.array_equal(one.cycle_sums_mm2[2:, 0], one.sums_mm2[1:])
+    with pytest.raises(ValueError, match="equal cycles"):
+        marker_sums(x[0], y[0], columns, columns, 200, cycles=3)
+
+
+def test_significant_is_decimal_rounding_to_12_digits() -> None:
+    rng = np.random.default_rng(3)
+    values = rng.normal(0, 1, 20000) * 10.0 ** rng.integers(-30, 30, 20000)
+    values[:4] = [0.0, -0.0, 1.0, 123456789012345.0]
+    rounded = significant(values)
+    assert rounded == [float(f"{v:.12g}") for v in values]
+    assert significant(np.array([np.nan, np.inf, -np.inf, 2.5])) == [None, None, None, 2.5]
+
+
+@pytest.mark.parametrize(
+    ("prose", "reason"),
+    [
+        (NO_SAMPLES, Reason.NO_SAMPLES),
+        (NO_FRAMES, Reason.NO_SAMPLES),
+        (NO_WEIGHTED_SAMPLES, Reason.NO_SAMPLES),
+        (ONE_SAMPLE, Reason.ONE_SAMPLE),
+        ("only 1 frame counts: a correlation needs at least 2", Reason.ONE_SAMPLE),
+        (COMPLEX, Reason.COMPLEX),
+        (OVERFLOW, Reason.OVERFLOW),
+        ("the reference marker never moves along z (zero variance): no fit", Reason.REFERENCE_STILL),
+        ("the candidate marker never moves (zero variance)", Reason.CANDIDATE_STILL),
+        ("no reference marker moves (zero variance)", Reason.REFERENCE_STILL),
+        ("no marker moves along y in either recording (zero variance)", Reason.BOTH_STILL),
+        ("neither recording's marker moves (zero variance)", Reason.BOTH_STILL),
+        ("the reference marker does not move along x (range of motion 0)", Reason.NO_RANGE),
+        ("neither recording varies within a cycle along x (zero total variance)",
+         Reason.NO_CYCLE_VARIANCE),
+        ("undefined on every axis of the marker (see per_axis)", Reason.NONE_DEFINED),
+    ],
+)  # fmt: skip
+def test_every_schema_1_sentence_reads_as_its_code(prose: str, reason: Reason) -> None:
+    assert reason_of(prose) is reason
+
+
+@pytest.mark.parametrize("reason", list(Reason))
+def test_each_code_has_its_sentence_and_reads_back_from_the_engines_prose(reason: Reason) -> None:
+    assert REASON_TEXT[reason] == reason.text
+    for path, pooled in (("cmc", False), ("per_axis.y.linear_fit.r2", False), ("pooled.mse", True)):
+        if reason is Reason.NO_CYCLE_VARIANCE and pooled:
+            continue  # a channel's reason only
+        assert reason_of(describe(reason, path, pooled=pooled)) is reason, (reason, path)
+
+
+def test_curves_round_trip_as_float32_and_refuse_other_bytes() -> None:
+    rng = np.random.default_rng(4)
+    ref = rng.normal(0, 500, (101, 3, 3))
+    ref[7, 1] = np.nan
+    curves = Curves(("A", "B", "C"), ref, ref + 1.0, np.array([[0, 0], [1, 0], [2, 1]]))
+    back = Curves.from_bytes(curves.to_bytes())
+    assert back.labels == ("A", "B", "C") and back.info().mean_cycle and back.info().dtw_path
+    assert back.mean_cycle_reference is not None and back.mean_cycle_reference.dtype == np.float32
+    assert np.allclose(back.mean_cycle_reference, ref, atol=1e-3 * 5, equal_nan=True)
+    served = json.loads(json.dumps(back.to_json(), allow_nan=False))
+    assert served["mean_cycle"]["reference"]["B"][7] == [None, None, None]
+    assert served["dtw_path"] == {"reference_frames": [0, 1, 2], "candidate_frames": [0, 0, 1]}
+    with pytest.raises(CurvesFormatError):
+        Curves.from_bytes(b"not a zip")
+
+
+def test_the_model_yields_a_json_schema_field_by_field() -> None:
+    schema = ComparisonResult.model_json_schema()
+    assert schema["properties"]["schema_version"]["const"] == 2
+    marker = schema["$defs"]["MarkerResult"]["properties"]
+    assert {"label", "frames", "pearson", "per_axis", "undefined"} <= marker.keys()
+    assert set(schema["$defs"]["Reason"]["enum"]) == {r.value for r in Reason}
