@@ -109,7 +109,7 @@ def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
     empty: dict[str, Any] = {"reference": [], "candidate": []}
     found = {
         "indicators": {},
-        "per_axis": dict.fromkeys(AXES, {}),
+        "per_axis": {name: {} for name in AXES},
         "unmatched": empty,
         "reference": {},
         "candidate": {},

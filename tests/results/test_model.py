@@ -1,4 +1,4 @@
-"""The result's pieces on their own: the kernel's new sums, the rounding, the reasons, the curves."""
+"""The result's pieces on their own: the kernel's new sums, rounding, reasons and curves."""
 
 from __future__ import annotations
 
@@ -92,7 +92,8 @@ def test_significant_is_decimal_rounding_to_12_digits() -> None:
         ("only 1 frame counts: a correlation needs at least 2", Reason.ONE_SAMPLE),
         (COMPLEX, Reason.COMPLEX),
         (OVERFLOW, Reason.OVERFLOW),
-        ("the reference marker never moves along z (zero variance): no fit", Reason.REFERENCE_STILL),
+        ("the reference marker never moves along z (zero variance): no fit",
+         Reason.REFERENCE_STILL),
         ("the candidate marker never moves (zero variance)", Reason.CANDIDATE_STILL),
         ("no reference marker moves (zero variance)", Reason.REFERENCE_STILL),
         ("no marker moves along y in either recording (zero variance)", Reason.BOTH_STILL),
