@@ -17,6 +17,7 @@ Not part of the test suite: it asserts nothing about speed, it prints.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from typing import Any
@@ -98,12 +99,12 @@ def main() -> None:
             times.append(time.perf_counter() - started)
         median = statistics.median(times)
         baseline = baseline or median
-        r = result["indicators"]["pearson"]
-        cycles = result.get("cycles")
+        r = result.indicators.pearson or math.nan
+        cycles = result.cycles
         extra = ""
         if cycles:
-            mean_r = cycles["summary"]["pearson"]["mean"]
-            extra = f", cycles {cycles['reference']['count']}/{cycles['candidate']['count']}"
+            mean_r = cycles.summary.pearson.mean or math.nan
+            extra = f", cycles {cycles.reference.count}/{cycles.candidate.count}"
             extra += f", mean per-cycle r {mean_r:.4f}"
         print(
             f"{name:<28} median {median * 1000:8.1f} ms  x{median / baseline:6.1f} baseline  "
