@@ -178,7 +178,9 @@ class ComparisonMarkerRow(Base):
     mse: Mapped[float | None]
     rmse: Mapped[float | None]
     frames: Mapped[int]
-    per_axis: Mapped[dict[str, Any]]  # {"x": {"pearson": r, "mse": mse}, "y": ..., "z": ...}
+    # The marker's per_axis as its result holds it: schema 2 {"pearson": [x, y, z], ...};
+    # rows of schema-1 results {"x": {"pearson": r, "mse": mse}, ...}.
+    per_axis: Mapped[dict[str, Any]]
 
 
 # The tables of other features, so that Base.metadata is complete wherever models is imported.
