@@ -20,7 +20,7 @@ marker m out. Σ_w below is Σ over the level's channels of w_m times the term.
    r = Σ_w C_xy / sqrt(Σ_w C_xx · Σ_w C_yy); MSE = Σ_w E / Σ_w n_m over the
    level's channels (so 3 Σ w_m n_m values pooled); RMSE = sqrt(MSE). With
    weights None these are ``services.indicators.compare``'s numbers on the
-   same samples (to rounding: the sums are taken in another order). r is
+   same samples, from the same kernel's sums. r is
    insensitive to an offset per channel and to one common positive scale;
    MSE and RMSE to nothing but marker order.
 2. **mae** (mm) = Σ_w A / Σ_w n_m: the mean absolute coordinate difference.
@@ -78,10 +78,17 @@ report a complex CMC as 0; this module reports None with the reason instead.
 Gaps, weights and the per-marker and pooled means are this module's own
 extensions, stated above.
 
+Every sum comes from the one compiled kernel (``services.indicators.kernel``,
+two passes in frame order): ``stack_sums`` runs it on ``(G, F, M, 3)`` stacks,
+and a caller holding whole recordings runs ``marker_sums`` through their paired
+columns and hands the sums to ``indicators_from_sums``. With weights None the
+paper's r, MSE and RMSE here are ``compare``'s to the last bit of its sums.
+
 An indicator the data leave undefined is None, and an ``undefined`` mapping
-beside it gives the reason, keyed by its path in that entry (``"cmc"``,
-``"per_axis.y.cmc"``, ``"linear_fit.a1"``; top-level paths start with
-``pooled.``, ``per_axis.`` or ``mirror.``). No float is ever NaN or infinite.
+beside it gives the reason as a ``Reason`` code, keyed by its path in that
+entry (``"cmc"``, ``"per_axis.y.cmc"``, ``"linear_fit.a1"``; top-level paths
+start with ``pooled.``, ``per_axis.`` or ``mirror.``); ``to_dict`` spells each
+out (``describe``). No float is ever NaN or infinite.
 """
 
 from __future__ import annotations

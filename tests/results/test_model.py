@@ -15,7 +15,10 @@ from services.analysis.measures import (
     OVERFLOW,
     describe,
     stack_sums,
+    waveform_indicators,
 )
+from services.c3d.recording import Recording
+from services.indicators import compare
 from services.indicators.breakdown import NO_FRAMES
 from services.indicators.kernel import marker_sums
 from services.results.curves import Curves, CurvesFormatError
@@ -139,3 +142,34 @@ def test_the_model_yields_a_json_schema_field_by_field() -> None:
     marker = schema["$defs"]["MarkerResult"]["properties"]
     assert {"label", "frames", "pearson", "per_axis", "undefined"} <= marker.keys()
     assert set(schema["$defs"]["Reason"]["enum"]) == {r.value for r in Reason}
+
+
+def test_the_papers_numbers_and_the_fuller_ones_are_one_computation() -> None:
+    """compare() and the fuller indicators read the same kernel's sums: equal to the last bit."""
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        m, f = int(rng.integers(1, 60)), int(rng.integers(2, 700))
+        x = rng.uniform(-1500, 1500, (1, m, 3)) + rng.normal(0, 50, (f, m, 3))
+        y = x + rng.normal(0, 5, x.shape)
+        x[rng.random(x.shape[:2]) < 0.05] = np.nan
+        labels = tuple(f"M{i}" for i in range(m))
+        paper = compare(_recording(x, labels), _recording(y, labels))
+        fuller = waveform_indicators(x[None], y[None], labels)
+        assert (paper.pearson, paper.mse_mm2, paper.rmse_mm) == fuller.pooled[:3]
+        for axis, level in zip(paper.per_axis, fuller.per_axis, strict=True):
+            assert (axis.pearson, axis.mse_mm2, axis.rmse_mm) == level[:3]
+        for marker, entry in zip(paper.per_marker, fuller.per_marker, strict=True):
+            assert (marker.pearson, marker.mse_mm2, marker.rmse_mm) == entry.indicators[:3]
+            assert marker.axis_pearson == tuple(level.pearson for level in entry.per_axis)
+            assert marker.frames == entry.samples
+
+
+def _recording(positions: np.ndarray, labels: tuple[str, ...]) -> Recording:
+    return Recording(
+        positions_mm=positions,
+        labels=labels,
+        match_keys=tuple(label.lower() for label in labels),
+        rate_hz=100.0,
+        first_frame=1,
+        units="mm",
+    )
