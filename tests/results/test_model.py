@@ -17,14 +17,18 @@ from services.analysis.measures import (
     stack_sums,
     waveform_indicators,
 )
+from services.analysis.pipeline import analyse_with_curves
+from services.c3d.labels import match_keys
 from services.c3d.recording import Recording
 from services.indicators import compare
 from services.indicators.breakdown import NO_FRAMES
 from services.indicators.kernel import marker_sums
+from services.options import parse_options
 from services.results.curves import Curves, CurvesFormatError
 from services.results.legacy import reason_of
-from services.results.model import REASON_TEXT, ComparisonResult, Reason
+from services.results.model import REASON_TEXT, ComparisonResult, DtwAlignment, Reason
 from services.results.rounding import significant
+from services.synth.rowing import synth_rowing
 
 
 def _pair(seed: int, cycles: int, frames: int, markers: int) -> tuple[np.ndarray, np.ndarray]:
@@ -173,3 +177,30 @@ def _recording(positions: np.ndarray, labels: tuple[str, ...]) -> Recording:
         first_frame=1,
         units="mm",
     )
+
+
+def test_a_dtw_comparison_keeps_its_whole_path_in_the_curves_not_in_the_result() -> None:
+    def rower(**kwargs: float) -> Recording:
+        synth = synth_rowing(strokes=4, rate_hz=100.0, noise_mm=0.5, seed=1, **kwargs)
+        return Recording(
+            positions_mm=synth.positions_mm,
+            labels=synth.labels,
+            match_keys=match_keys(synth.labels),
+            rate_hz=synth.rate_hz,
+            first_frame=1,
+            units="mm",
+        )
+
+    reference, slower = rower(), rower(stroke_rate_spm=24.0)
+    analysed = analyse_with_curves(reference, slower, parse_options({"time": {"mode": "dtw"}}))
+    time = analysed.result.alignment.time
+    assert isinstance(time, DtwAlignment)
+    assert analysed.result.curves is not None and analysed.result.curves.dtw_path
+    assert analysed.curves is not None and analysed.curves.dtw_path is not None
+    path = analysed.curves.dtw_path
+    assert path.shape == (time.path.length, 2)
+    assert path[0].tolist() == time.path.start and path[-1].tolist() == time.path.end
+    assert path[-1].tolist() == [reference.frames - 1, slower.frames - 1]
+    steps = np.diff(path, axis=0)
+    assert ((steps >= 0) & (steps <= 1)).all() and (steps.sum(axis=1) >= 1).all()
+    assert "reference_frames" not in analysed.result.to_json().decode()
