@@ -1,7 +1,8 @@
 """The paper's similarity indicators (Pearson r, MSE, RMSE) for two recordings.
 
-``compare(reference, candidate)`` returns a ``ComparisonResult``; its
-``to_dict()`` is the JSON the API returns. ``warm_up()`` compiles the numba
+``compare(reference, candidate)`` returns a ``ComparisonResult`` (the paper's
+numbers, schema-1 shape; the service's own result is
+``services.results.model.ComparisonResult``). ``warm_up()`` compiles the numba
 kernel ahead of the first comparison.
 """
 

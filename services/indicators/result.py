@@ -1,4 +1,9 @@
-"""What a comparison found, and its JSON form (``ComparisonResult.to_dict``).
+"""What ``compare`` (the paper's indicators, the library call) found, and its dict form.
+
+Not the service's result: a comparison's result, the one the API serves, is
+``services.results.model.ComparisonResult`` (schema 2), built by the pipeline
+from the same kernel's sums. ``to_dict`` here keeps the paper's schema-1 shape
+(per-axis objects, reasons in prose) for callers of ``compare``.
 
 Units: MSE in mm², RMSE in mm, r dimensionless. An indicator the data leave
 undefined is ``None``, and an ``undefined`` mapping beside it gives the reason,
@@ -108,7 +113,7 @@ class ComparisonResult:
         return self.pearson is not None and self.pearson < 0.0
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON form the API returns; ``json.dumps(..., allow_nan=False)`` accepts it."""
+        """The schema-1 shape; ``json.dumps(..., allow_nan=False)`` accepts it."""
         result: dict[str, Any] = {
             "schema_version": self.SCHEMA_VERSION,
             "indicators": {"pearson": self.pearson, "mse": self.mse_mm2, "rmse": self.rmse_mm},
