@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import gzip
 import json
+from pathlib import Path
+from typing import Final
 
 import numpy as np
 import pytest
@@ -25,7 +28,7 @@ from services.indicators.breakdown import NO_FRAMES
 from services.indicators.kernel import marker_sums
 from services.options import parse_options
 from services.results.curves import Curves, CurvesFormatError
-from services.results.legacy import reason_of
+from services.results.legacy import legacy_curves, read_result, reason_of
 from services.results.model import REASON_TEXT, ComparisonResult, DtwAlignment, Reason
 from services.results.rounding import significant
 from services.synth.rowing import synth_rowing
@@ -204,3 +207,78 @@ def test_a_dtw_comparison_keeps_its_whole_path_in_the_curves_not_in_the_result()
     steps = np.diff(path, axis=0)
     assert ((steps >= 0) & (steps <= 1)).all() and (steps.sum(axis=1) >= 1).all()
     assert "reference_frames" not in analysed.result.to_json().decode()
+
+
+def _rower(seed: int, **kwargs: float) -> Recording:
+    synth = synth_rowing(strokes=4, rate_hz=100.0, noise_mm=0.5, seed=seed, **kwargs)
+    return Recording(
+        positions_mm=synth.positions_mm,
+        labels=synth.labels,
+        match_keys=match_keys(synth.labels),
+        rate_hz=synth.rate_hz,
+        first_frame=1,
+        units="mm",
+        events=synth.events,
+    )
+
+
+# What c3dsim-2 stored (schema 1) for these two rowers with these options, kept as it was.
+LEGACY: Final = Path(__file__).parent / "data" / "c3dsim-2-rower-cycles.json.gz"
+LEGACY_OPTIONS: Final = {"cycles": {"mode": "auto", "points": 21}}
+
+
+def test_a_result_c3dsim_2_stored_reads_as_the_numbers_computed_now() -> None:
+    stored = json.loads(gzip.decompress(LEGACY.read_bytes()))
+    assert stored["schema_version"] == 1 and stored["algorithm_version"] == "c3dsim-2"
+    old = read_result(stored)
+    analysed = analyse_with_curves(
+        _rower(1), _rower(2, variability=0.03), parse_options(LEGACY_OPTIONS)
+    )
+    now = analysed.result
+    assert old.algorithm_version == "c3dsim-2" and now.algorithm_version != old.algorithm_version
+
+    def close(a: object, b: object, path: str = "") -> None:
+        """Equal structure; numbers to 11 digits (the old sums: 17 digits, another order)."""
+        if isinstance(b, dict):
+            assert isinstance(a, dict) and set(a) == set(b), path
+            for key in b:
+                close(a[key], b[key], f"{path}.{key}")
+        elif isinstance(b, list):
+            assert isinstance(a, list) and len(a) == len(b), path
+            for i, (x, y) in enumerate(zip(a, b, strict=True)):
+                close(x, y, f"{path}[{i}]")
+        elif isinstance(b, float):
+            assert a == pytest.approx(b, rel=1e-11, abs=1e-12), path
+        else:
+            assert a == b, path
+
+    # Schema 1 had no count of undefined CMC channels: the rest of the pooled level.
+    pooled = {"cmc_undefined_channels"}
+    close(old.indicators.model_dump(exclude=pooled), now.indicators.model_dump(exclude=pooled))
+    for name in ("x", "y", "z"):
+        close(old.per_axis.axis(name).model_dump(), now.per_axis.axis(name).model_dump())
+    assert len(old.per_marker) == len(now.per_marker) == 14
+    for was, is_ in zip(old.per_marker, now.per_marker, strict=True):
+        assert (was.label, was.frames) == (is_.label, is_.frames)
+        close(
+            was.model_dump(exclude={"label", "undefined"}),
+            is_.model_dump(exclude={"label", "undefined"}),
+        )
+        assert was.undefined == is_.undefined  # the prose read back as the codes
+    assert old.cycles is not None and now.cycles is not None
+    assert [c.index for c in old.cycles.per_cycle] == [c.index for c in now.cycles.per_cycle]
+    for was_c, is_c in zip(old.cycles.per_cycle, now.cycles.per_cycle, strict=True):
+        close(was_c.model_dump(), is_c.model_dump())
+    assert old.set_aside == now.set_aside and old.options == now.options
+    # Its mean cycles, kept inside it to 0.01 mm, are the curves stored now.
+    curves = legacy_curves(stored)
+    assert curves is not None and analysed.curves is not None
+    assert curves.labels == analysed.curves.labels
+    for role in ("reference", "candidate"):
+        for label in curves.labels:
+            was_curve, now_curve = (
+                curves.mean_cycle(role, label),
+                analysed.curves.mean_cycle(role, label),
+            )
+            assert was_curve is not None and now_curve is not None
+            assert np.allclose(was_curve, now_curve, atol=0.0051, equal_nan=True)
