@@ -217,7 +217,7 @@ def _indicators(result: ComparisonResult) -> str:
         cells += [number(_lookup(result.per_axis.axis(axis), ind.key), ind.digits) for axis in AXES]
         why = undefined.get(ind.key)
         pooled_cell = (
-            f'<td class="num" title="{esc(why.value)}">{cells[0]}</td>'
+            f'<td class="num" title="{esc(why.value + ": " + why.text)}">{cells[0]}</td>'
             if why
             else f'<td class="num">{cells[0]}</td>'
         )
