@@ -9,7 +9,9 @@ undefined values explained in prose, and each recording's mean cycle inside
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
 
 from services.results.model import AXES, ComparisonResult, Reason
 
@@ -29,6 +31,33 @@ _PROSE: tuple[tuple[tuple[str, ...], Reason], ...] = (
     (("candidate marker",), Reason.CANDIDATE_STILL),
     (("move", "zero variance"), Reason.BOTH_STILL),
 )
+
+
+class ComparisonResultV1(BaseModel):
+    """Schema 1 as it was stored and is still served (for OpenAPI: the older shape).
+
+    Only the fields every schema-1 result has are described; the rest (the
+    fuller indicators, ``options``, ``alignment``, ``cycles`` with its
+    ``mean_cycle``) are kept as they were. ``read_result`` reads it into the
+    schema-2 model.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    schema_version: Literal[1]
+    algorithm_version: str = Field(default="paper-1", description="paper-1 or c3dsim-2")
+    indicators: dict[str, Any]
+    frames_compared: int
+    markers_compared: int
+    coverage: float
+    per_axis: dict[str, dict[str, Any]] = Field(description="{x: {...}, y: {...}, z: {...}}")
+    per_marker: list[dict[str, Any]] = Field(
+        description="each with per_axis {x: {...}, y, z} and undefined reasons in prose"
+    )
+    unmatched: dict[str, list[str]]
+    set_aside: dict[str, list[dict[str, str]]] = Field(description="[{label, reason}]")
+    warnings: list[str]
+    anticorrelated: bool
 
 
 def reason_of(prose: str) -> Reason:

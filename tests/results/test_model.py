@@ -28,7 +28,7 @@ from services.indicators.breakdown import NO_FRAMES
 from services.indicators.kernel import marker_sums
 from services.options import parse_options
 from services.results.curves import Curves, CurvesFormatError
-from services.results.legacy import legacy_curves, read_result, reason_of
+from services.results.legacy import ComparisonResultV1, legacy_curves, read_result, reason_of
 from services.results.model import REASON_TEXT, ComparisonResult, DtwAlignment, Reason
 from services.results.rounding import significant
 from services.synth.rowing import synth_rowing
@@ -282,3 +282,10 @@ def test_a_result_c3dsim_2_stored_reads_as_the_numbers_computed_now() -> None:
             )
             assert was_curve is not None and now_curve is not None
             assert np.allclose(was_curve, now_curve, atol=0.0051, equal_nan=True)
+
+
+def test_the_stored_c3dsim_2_result_fits_the_schema_1_description() -> None:
+    stored = json.loads(gzip.decompress(LEGACY.read_bytes()))
+    described = ComparisonResultV1.model_validate(stored)
+    assert described.model_dump() == stored  # nothing dropped: served as stored
+    assert ComparisonResultV1.model_json_schema()["properties"]["schema_version"]["const"] == 1
