@@ -53,7 +53,7 @@ from services.db.models import (
 from services.errors import ComparisonNotFound
 from services.indicators import NothingToCompare
 from services.options import parse_options
-from services.results.curves import Curves, curves_key
+from services.results.curves import curves_key
 from services.results.model import ComparisonResult
 from services.storage.blobs import BlobStore
 from services.webhooks.events import enqueue_comparison_deliveries
@@ -133,7 +133,7 @@ def run_comparison(
         candidate = recording_from_npz(blobs.read_bytes(claim.candidate_arrays_key))
         analysed = pipeline.analyse_with_curves(reference, candidate, parse_options(claim.options))
         duration_ms = (time.perf_counter() - started) * 1000.0
-        _store_curves(blobs, comparison_id, analysed.curves)
+        _store_curves(blobs, comparison_id, analysed)
         result = analysed.result
         with session_factory() as session, session.begin():
             deliveries = _write_result(session, comparison_id, result, duration_ms, public_url)
@@ -197,11 +197,13 @@ def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
     return None if row is None else _Claim(row[0], row[1], row[2])
 
 
-def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, curves: Curves | None) -> None:
+def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, analysed: pipeline.Analysis) -> None:
     # Before the result's transaction: a result never points at curves not
     # yet stored; a crash in between leaves a blob the rerun overwrites.
+    curves = analysed.curves
     if curves is not None and not curves.empty:
-        blobs.put_bytes(curves_key(comparison_id, ALGORITHM_VERSION), curves.to_bytes())
+        key = curves_key(comparison_id, analysed.result.algorithm_version)
+        blobs.put_bytes(key, curves.to_bytes())
 
 
 def _write_result(

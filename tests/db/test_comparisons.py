@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from services.analysis.pipeline import analyse
 from services.c3d import ReaderSandbox, read_c3d
+from services.comparison_results import get_curves
 from services.comparisons import (
     ALGORITHM_VERSION,
     INTERNAL_ERROR,
@@ -34,6 +35,7 @@ from services.errors import InvalidCursor, InvalidOptions, InvalidSort, Recordin
 from services.indicators import compare
 from services.options import parse_options, validate_options
 from services.recordings import RecordingMeta, store_upload
+from services.results.curves import curves_key
 from services.storage import BlobNotFound, LocalBlobStore
 from tests.reading import SAMPLE01, WALKING, upload_of
 
@@ -378,3 +380,39 @@ def test_listing_sorts_by_any_indicator_with_missing_values_last(
         list_comparisons(
             session=session, tenant_id=DEFAULT_TENANT_ID, sort="-mse", cursor=first.next_cursor
         )
+
+
+def test_a_cycles_run_stores_its_mean_cycles_beside_the_result_and_a_default_run_none(
+    session: Session,
+    session_factory: sessionmaker[Session],
+    blobs: LocalBlobStore,
+    store: Store,
+) -> None:
+    reference, candidate = store(REFERENCE), store(CANDIDATE)
+    cycles = _create(session, reference, candidate, {"cycles": {"mode": "auto"}})
+    plain = _create(session, reference, candidate)
+    assert (
+        _run(session_factory, blobs, cycles) == _run(session_factory, blobs, plain) == "succeeded"
+    )
+
+    found = get_curves(
+        session=session, blobs=blobs, tenant_id=DEFAULT_TENANT_ID, comparison_id=cycles.id
+    )
+    stored = get_current_result(
+        session=session, tenant_id=DEFAULT_TENANT_ID, comparison_id=cycles.id
+    )
+    assert found is not None and stored is not None
+    assert stored.result["curves"] == {"mean_cycle": True, "dtw_path": False}
+    assert blobs.exists(curves_key(cycles.id, ALGORITHM_VERSION))
+    assert list(found.labels) == [m["label"] for m in stored.result["per_marker"]]
+    assert found.mean_cycle_reference is not None
+    assert found.mean_cycle_reference.shape == (101, len(found.labels), 3)
+    assert "mean_cycle" not in stored.result["cycles"]  # not in the result itself
+
+    assert (
+        get_curves(
+            session=session, blobs=blobs, tenant_id=DEFAULT_TENANT_ID, comparison_id=plain.id
+        )
+        is None
+    )
+    assert not blobs.exists(curves_key(plain.id, ALGORITHM_VERSION))
