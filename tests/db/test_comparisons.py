@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from services.analysis.pipeline import analyse
 from services.c3d import ReaderSandbox, read_c3d
+from services.comparison_results import get_curves
 from services.comparisons import (
     ALGORITHM_VERSION,
     INTERNAL_ERROR,
@@ -34,6 +35,7 @@ from services.errors import InvalidCursor, InvalidOptions, InvalidSort, Recordin
 from services.indicators import compare
 from services.options import parse_options, validate_options
 from services.recordings import RecordingMeta, store_upload
+from services.results.curves import curves_key
 from services.storage import BlobNotFound, LocalBlobStore
 from tests.reading import SAMPLE01, WALKING, upload_of
 
@@ -103,6 +105,10 @@ def _markers(session: Session, result: ComparisonResultRow) -> list[tuple[object
     return [tuple(row) for row in session.execute(query)]
 
 
+def _digits12(value: float | None) -> float | None:
+    return None if value is None else float(f"{value:.12g}")
+
+
 def test_a_run_stores_what_compare_finds_on_the_same_files(
     session: Session,
     session_factory: sessionmaker[Session],
@@ -122,11 +128,12 @@ def test_a_run_stores_what_compare_finds_on_the_same_files(
     expected = compare(reference, candidate)
     assert comparison.status == "succeeded" and comparison.attempts == 1
     assert comparison.algorithm_version == ALGORITHM_VERSION
+    # The stored numbers are the paper's to 12 significant digits, as the result holds them.
     assert (comparison.pearson, comparison.mse, comparison.rmse, comparison.coverage) == (
-        expected.pearson,
-        expected.mse_mm2,
-        expected.rmse_mm,
-        expected.coverage,
+        _digits12(expected.pearson),
+        _digits12(expected.mse_mm2),
+        _digits12(expected.rmse_mm),
+        _digits12(expected.coverage),
     )
     assert (comparison.frames_compared, comparison.markers_compared) == (
         expected.frames_compared,
@@ -140,14 +147,16 @@ def test_a_run_stores_what_compare_finds_on_the_same_files(
     )
     assert result is not None
     analysed = analyse(reference, candidate, parse_options({}))
-    assert result.result == {**analysed, "algorithm_version": ALGORITHM_VERSION}
-    assert result.pearson == expected.pearson and result.mse == expected.mse_mm2
+    assert result.result == analysed.to_dict()
+    assert result.result["algorithm_version"] == ALGORITHM_VERSION
+    assert result.pearson == _digits12(expected.pearson)
+    assert result.mse == _digits12(expected.mse_mm2)
     assert result.ezc3d_version == "1.7.2" and result.numpy_version
     assert result.duration_ms > 0
     markers = _markers(session, result)
     assert len(markers) == expected.markers_compared == 25
     assert markers == [
-        (position, marker.label, marker.pearson)
+        (position, marker.label, _digits12(marker.pearson))
         for position, marker in enumerate(expected.per_marker)
     ]
 
@@ -371,3 +380,39 @@ def test_listing_sorts_by_any_indicator_with_missing_values_last(
         list_comparisons(
             session=session, tenant_id=DEFAULT_TENANT_ID, sort="-mse", cursor=first.next_cursor
         )
+
+
+def test_a_cycles_run_stores_its_mean_cycles_beside_the_result_and_a_default_run_none(
+    session: Session,
+    session_factory: sessionmaker[Session],
+    blobs: LocalBlobStore,
+    store: Store,
+) -> None:
+    reference, candidate = store(REFERENCE), store(CANDIDATE)
+    cycles = _create(session, reference, candidate, {"cycles": {"mode": "auto"}})
+    plain = _create(session, reference, candidate)
+    assert (
+        _run(session_factory, blobs, cycles) == _run(session_factory, blobs, plain) == "succeeded"
+    )
+
+    found = get_curves(
+        session=session, blobs=blobs, tenant_id=DEFAULT_TENANT_ID, comparison_id=cycles.id
+    )
+    stored = get_current_result(
+        session=session, tenant_id=DEFAULT_TENANT_ID, comparison_id=cycles.id
+    )
+    assert found is not None and stored is not None
+    assert stored.result["curves"] == {"mean_cycle": True, "dtw_path": False}
+    assert blobs.exists(curves_key(cycles.id, ALGORITHM_VERSION))
+    assert list(found.labels) == [m["label"] for m in stored.result["per_marker"]]
+    assert found.mean_cycle_reference is not None
+    assert found.mean_cycle_reference.shape == (101, len(found.labels), 3)
+    assert "mean_cycle" not in stored.result["cycles"]  # not in the result itself
+
+    assert (
+        get_curves(
+            session=session, blobs=blobs, tenant_id=DEFAULT_TENANT_ID, comparison_id=plain.id
+        )
+        is None
+    )
+    assert not blobs.exists(curves_key(plain.id, ALGORITHM_VERSION))
