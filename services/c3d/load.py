@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 from services.c3d import ezc3d_backend, pyc3d_backend
 from services.c3d.build import build_recording
+from services.c3d.diagnose import rejection
 from services.c3d.errors import C3DError, ReaderOutOfMemory, UnreadableC3D, UnsupportedC3D
 from services.c3d.header import BLOCK_BYTES, Header, check_complete, read_header
 from services.c3d.raw import RawC3D
@@ -108,7 +109,19 @@ def _read_fallback(
             raise UnsupportedC3D(
                 f"unsupported processor type: SGI/MIPS files could not be read ({detail})"
             ) from fallback
-        raise UnreadableC3D(f"the C3D reader rejected this file: {reason}") from fallback
+        message = rejection(path, header, reason)
+        # The readers' own words, for whoever debugs them; the client gets the file's terms.
+        log.warning(
+            "no reader could read the file",
+            extra={
+                "event": "c3d.rejected",
+                "path": os.fspath(path),
+                "ezc3d_error": reason,
+                "fallback_error": detail,
+                "shown": message,
+            },
+        )
+        raise UnreadableC3D(message) from fallback
     return raw, [f"read with the fallback reader ({pyc3d_backend.READER}); ezc3d: {reason}", *notes]
 
 

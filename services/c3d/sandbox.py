@@ -33,6 +33,7 @@ from multiprocessing.process import BaseProcess
 from types import TracebackType
 from typing import Final
 
+from .diagnose import REJECTED, file_terms
 from .errors import C3DError, ReaderCrashed, ReaderOutOfMemory, ReaderTimeout, UnreadableC3D
 from .recording import Recording
 from .sandbox_child import READY, Target, child_main
@@ -316,8 +317,9 @@ class ReaderSandbox:
                     "child_traceback": child_traceback,
                 },
             )
-            detail = _short(message) or error_type
-            raise UnreadableC3D(f"the C3D reader rejected this file: {detail}")
+            # The raw text is in the log above; the client hears what it means for the file.
+            detail = file_terms(_short(message)) or error_type
+            raise UnreadableC3D(f"{REJECTED}{detail}")
         raise UnreadableC3D(f"the C3D reader sent back an invalid result ({kind})")
 
 
