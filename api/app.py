@@ -28,14 +28,13 @@ from api.deps import AppServices
 from api.middleware import RequestContextMiddleware
 from api.sandboxes import SandboxPool
 from broker.queue import make_celery
+from services.c3d.budget import ParseBudget
 from services.db.session import make_engine, make_session_factory
 from services.settings import Settings, get_settings
 from services.storage import make_blob_store
 
 log = logging.getLogger("c3dsim.api")
 
-# Parses that may run at once (each in its own reader child process).
-_SANDBOXES = 2
 # Health checks must answer quickly, also when a server is gone.
 _REDIS_TIMEOUT_S = 1.0
 _DB_CONNECT_TIMEOUT_S = 2
@@ -63,7 +62,12 @@ def _open_services(settings: Settings) -> AppServices:
         engine=engine,
         session_factory=make_session_factory(engine),
         blobs=make_blob_store(settings),
-        sandboxes=SandboxPool(size=_SANDBOXES, timeout_s=settings.parse_timeout_s),
+        sandboxes=SandboxPool(
+            size=settings.parse_slots,
+            budget=ParseBudget.from_settings(settings),
+            tenant_slots=settings.tenant_parse_slots(),
+            queue_per_tenant=settings.parse_queue_per_tenant,
+        ),
         celery=make_celery(
             settings.redis_url,
             visibility_timeout_s=settings.visibility_timeout_s,

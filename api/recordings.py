@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import re
 import uuid
 from collections.abc import Iterator
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Annotated, Any, BinaryIO, Final
 
@@ -17,11 +19,17 @@ from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
 from api.idempotency import IdempotencyDep
 from api.problems import MEDIA_TYPE
 from api.uploads import ReceivedFile, ReceivedForm, receive_form
-from services.c3d import C3DError
+from services.c3d import C3DError, Recording
 from services.db.models import RecordingRow
 from services.erasure import delete_recording, delete_unreferenced
 from services.errors import RecordingNotFound
-from services.recordings import RecordingMeta, get_recording, list_recordings, store_upload
+from services.recordings import (
+    RecordingMeta,
+    get_recording,
+    list_recordings,
+    recording_by_sha256,
+    store_upload,
+)
 from services.storage import original_key
 
 router = APIRouter(prefix="/v1/recordings", tags=["recordings"])
@@ -128,28 +136,51 @@ def recording_meta(form: ReceivedForm) -> RecordingMeta:
 def store_received(
     services: AppServices, tenant_id: uuid.UUID, received: ReceivedFile, meta: RecordingMeta
 ) -> tuple[RecordingRow, bool]:
-    """Parse and store one received file, committed. Blocking: call in a thread."""
+    """Parse and store one received file, committed. Blocking: call in a thread.
+
+    Bytes the tenant uploaded before are answered from the database without a
+    parse. Otherwise the file is parsed holding no database connection (a
+    parse waits for one of the tenant's reader slots and may take seconds),
+    then stored in a transaction of its own.
+    """
     with services.session_factory() as session:
-        try:
-            row, created = store_upload(
-                session=session,
-                blobs=services.blobs,
-                sandbox=services.sandboxes,
-                tenant_id=tenant_id,
-                upload=received.upload,
-                filename=received.filename,
-                meta=meta,
-            )
-        except C3DError as exc:
-            # A reader's message may name the file it read: our temp file,
-            # which is nothing the client should see.
-            temp = str(received.upload.path)
-            if temp in exc.message:
-                shown = exc.message.replace(temp, received.filename or "the upload")
-                raise type(exc)(shown) from None
-            raise
+        existing = recording_by_sha256(
+            session=session, tenant_id=tenant_id, sha256=received.upload.sha256
+        )
+        if existing is not None:
+            return existing, False
+    try:
+        recording = services.sandboxes.for_tenant(tenant_id).read(received.upload.path)
+    except C3DError as exc:
+        # A reader's message may name the file it read: our temp file,
+        # which is nothing the client should see.
+        temp = str(received.upload.path)
+        if temp in exc.message:
+            shown = exc.message.replace(temp, received.filename or "the upload")
+            raise type(exc)(shown) from None
+        raise
+    with services.session_factory() as session:
+        row, created = store_upload(
+            session=session,
+            blobs=services.blobs,
+            sandbox=_Parsed(recording),
+            tenant_id=tenant_id,
+            upload=received.upload,
+            filename=received.filename,
+            meta=meta,
+        )
         session.commit()
         return row, created
+
+
+@dataclass(frozen=True, slots=True)
+class _Parsed:
+    """The reader ``store_upload`` calls, once the file has been parsed outside its transaction."""
+
+    recording: Recording
+
+    def read(self, path: str | os.PathLike[str]) -> Recording:
+        return self.recording
 
 
 @router.post(

@@ -183,6 +183,13 @@ def gap_summary(recording: Recording) -> dict[str, Any]:
     }
 
 
+def recording_by_sha256(
+    *, session: Session, tenant_id: uuid.UUID, sha256: str
+) -> RecordingRow | None:
+    """The tenant's recording of the bytes hashing to ``sha256``, if it uploaded them."""
+    return _by_sha256(session, tenant_id, sha256)
+
+
 def _by_sha256(session: Session, tenant_id: uuid.UUID, sha256: str) -> RecordingRow | None:
     query = select(RecordingRow).where(
         RecordingRow.tenant_id == tenant_id, RecordingRow.sha256 == sha256

@@ -6,6 +6,7 @@ the values it needs from one) as an argument.
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -26,7 +27,26 @@ class Settings(BaseSettings):
     )
     worker_concurrency: int = Field(default=2, gt=0, validation_alias="C3DSIM_WORKER_CONCURRENCY")
     port: int = Field(default=8000, gt=0, lt=65536, validation_alias="PORT")
+    # Parsing uploads: a file gets parse_floor_s + parse_s_per_mb per MB of it
+    # (ezc3d reads about 30 ms/MB plus 50 ms here; this is 10-20 times that),
+    # never more than parse_timeout_s, for both readers together.
     parse_timeout_s: float = Field(default=30.0, gt=0, validation_alias="C3DSIM_PARSE_TIMEOUT_S")
+    parse_floor_s: float = Field(default=3.0, gt=0, validation_alias="C3DSIM_PARSE_FLOOR_S")
+    parse_s_per_mb: float = Field(default=0.5, ge=0, validation_alias="C3DSIM_PARSE_S_PER_MB")
+    # Reader processes the API parses in at once; each uses a core while it runs.
+    parse_slots: int = Field(
+        default_factory=lambda: max(2, os.cpu_count() or 2),
+        gt=0,
+        validation_alias="C3DSIM_PARSE_SLOTS",
+    )
+    # How many of those one tenant may hold at once (the rest stay for the others),
+    # and how many more of its uploads may wait for one before it is told 429.
+    parse_slots_per_tenant: int | None = Field(
+        default=None, gt=0, validation_alias="C3DSIM_PARSE_SLOTS_PER_TENANT"
+    )
+    parse_queue_per_tenant: int = Field(
+        default=8, ge=0, validation_alias="C3DSIM_PARSE_QUEUE_PER_TENANT"
+    )
     task_time_limit_s: int = Field(default=300, gt=0, validation_alias="C3DSIM_TASK_TIME_LIMIT_S")
     visibility_timeout_s: int = Field(
         default=3600, gt=0, validation_alias="C3DSIM_VISIBILITY_TIMEOUT_S"
@@ -110,6 +130,12 @@ class Settings(BaseSettings):
         except ValueError as error:
             raise ValueError(f"C3DSIM_S3_PREFIX: {error}") from None
         return self
+
+    def tenant_parse_slots(self) -> int:
+        """Slots one tenant may hold: half of them unless set, and at least one."""
+        if self.parse_slots_per_tenant is not None:
+            return min(self.parse_slots_per_tenant, self.parse_slots)
+        return max(1, self.parse_slots // 2)
 
     def sqlalchemy_url(self) -> str:
         """DATABASE_URL with the psycopg 3 driver named, as SQLAlchemy wants it."""

@@ -81,20 +81,24 @@ def test_hanging_reader_times_out_within_the_limit_and_the_next_read_works() -> 
 
 
 @pytest.mark.timeout(60)
-def test_a_timeout_is_retried_once_with_the_on_timeout_target() -> None:
+def test_a_timeout_is_retried_once_with_the_on_timeout_target_within_the_same_budget() -> None:
     small = "tests.sandbox_targets:small_recording"
     with ReaderSandbox(timeout_s=1.0, target=BY_NAME, on_timeout=small) as box:
         recording = box.read("sleep.c3d")
+        # The primary reader gets the budget less the retry's share (half).
         assert recording.warnings == (
-            "the primary reader did not finish within 1 s",
+            "the primary reader did not finish within 0.5 s",
             os.path.abspath("sleep.c3d"),
         )
-    # When the retry fails too, the caller sees the original timeout.
-    with (
-        ReaderSandbox(timeout_s=1.0, target=BY_NAME, on_timeout=BY_NAME) as box,
-        pytest.raises(ReaderTimeout, match="did not finish within 1 s"),
-    ):
-        box.read("sleep.c3d")
+    # When the retry fails too, the caller sees a timeout, and both readers
+    # together took no more than the one budget.
+    with ReaderSandbox(timeout_s=1.0, target=BY_NAME, on_timeout=BY_NAME) as box:
+        box.read("warm-up.c3d")
+        started = time.monotonic()
+        with pytest.raises(ReaderTimeout, match="within the 1 s allowed for this file"):
+            box.read("sleep.c3d")
+        # The retry's child starts on first use (not counted in the budget).
+        assert time.monotonic() - started < 1.0 + 2 * SLACK_S
 
 
 @pytest.mark.timeout(60)

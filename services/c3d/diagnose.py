@@ -128,9 +128,12 @@ _INTERNALS: Final[tuple[tuple[re.Pattern[str], str], ...]] = tuple(
     (re.compile(pattern, re.IGNORECASE), meaning)
     for pattern, meaning in (
         (r"bad_alloc|bad_array_new_length|_M_default_append|vector::reserve|_M_fill_insert"
-         r"|length_error|cannot create std::vector",
+         r"|length_error|cannot create std::vector|array is too big|Unable to allocate"
+         r"|cannot allocate",
          "the sizes it declares (frames, points, channels or a parameter's dimensions) are "
          "impossible"),
+        (r"unpack requires a buffer|buffer is smaller than requested",
+         "a parameter or the data runs past the end of the file"),
         (r"basic_string|_M_create|_M_replace|substr", "a text parameter is corrupt"),
         (r"\bsto(i|l|d|f)\b|invalid_argument", "a parameter holds a value of the wrong kind"),
         (r"out_of_range|vector::_M_range_check|index out of range",

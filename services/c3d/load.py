@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 from services.c3d import ezc3d_backend, pyc3d_backend
 from services.c3d.build import build_recording
-from services.c3d.diagnose import rejection
+from services.c3d.diagnose import file_terms, rejection
 from services.c3d.errors import C3DError, ReaderOutOfMemory, UnreadableC3D, UnsupportedC3D
 from services.c3d.header import BLOCK_BYTES, Header, check_complete, read_header
 from services.c3d.raw import RawC3D
@@ -101,13 +101,18 @@ def _read_fallback(
     except Exception as fallback:
         detail = f"{type(fallback).__name__}: {fallback}"
         if out_of_memory:
+            log.warning(
+                "the C3D readers ran out of memory",
+                extra={"event": "c3d.rejected", "path": os.fspath(path), "fallback_error": detail},
+            )
             raise ReaderOutOfMemory(
                 "the C3D reader ran out of memory on this file, whose declared sizes "
-                f"are probably corrupt (fallback reader: {detail})"
+                "are probably corrupt"
             ) from fallback
         if header.processor == "mips":
             raise UnsupportedC3D(
-                f"unsupported processor type: SGI/MIPS files could not be read ({detail})"
+                "unsupported processor type: SGI/MIPS files could not be read "
+                f"({file_terms(str(fallback))})"
             ) from fallback
         message = rejection(path, header, reason)
         # The readers' own words, for whoever debugs them; the client gets the file's terms.

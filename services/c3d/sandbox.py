@@ -26,6 +26,7 @@ import os
 import signal
 import socket
 import threading
+import time
 from dataclasses import dataclass
 from multiprocessing import get_context
 from multiprocessing.connection import Connection
@@ -50,6 +51,8 @@ FALLBACK_TARGET: Final = "services.c3d.load:load_recording_with_fallback_reader"
 _PRELOAD: Final = ["__main__", "ctypes", "numpy", "ezc3d"]
 _START_TIMEOUT_S: Final = 60.0  # a cold fork server imports numpy and ezc3d first
 _EXIT_GRACE_S: Final = 2.0  # how long a retiring child may take to exit before SIGKILL
+# Of a file's time budget, the part kept for the fallback reader's retry.
+RETRY_SHARE: Final = 0.5
 _MESSAGE_LIMIT: Final = 300  # characters of a reader's error message shown to people
 
 
@@ -102,9 +105,9 @@ class ReaderSandbox:
     ``target`` is what the child calls: ``"module:function"`` or an importable
     top-level function, taking a path and returning a Recording. When
     ``on_timeout`` names another target, a file that times out is tried once
-    more with it, in a second child with the same limits (the default sandbox
-    retries with the pure-Python reader); if that fails too, the timeout is
-    what the caller sees.
+    more with it, in a second child with the same limits, within what is left
+    of the same time budget (the default sandbox retries with the pure-Python
+    reader); if that fails too, the timeout is what the caller sees.
 
     As with every multiprocessing start method but fork, a script that uses a
     sandbox must guard its entry point with ``if __name__ == "__main__":``.
@@ -152,19 +155,35 @@ class ReaderSandbox:
             if self._retry is not None:
                 self._retry.close()
 
-    def read(self, path: str | os.PathLike[str]) -> Recording:
-        """Parse ``path`` in the child; any failure raises a C3DError subclass."""
+    def read(self, path: str | os.PathLike[str], *, timeout_s: float | None = None) -> Recording:
+        """Parse ``path`` in the child; any failure raises a C3DError subclass.
+
+        ``timeout_s`` (default: the sandbox's) is the time allowed for this
+        file, the fallback's retry included: the primary reader gets
+        ``RETRY_SHARE`` less of it when there is a fallback, and the retry
+        what the primary left. A hostile file costs its budget once, not twice.
+        """
+        budget = self.timeout_s if timeout_s is None else min(timeout_s, self.timeout_s)
+        if budget <= 0:
+            raise ValueError("a parse needs a positive time budget")
+        deadline = time.monotonic() + budget
+        primary = budget if self.on_timeout is None else budget * (1 - RETRY_SHARE)
         try:
-            return self._read_once(path)
-        except ReaderTimeout as timeout:
+            return self._read_once(path, primary)
+        except ReaderTimeout:
             if self.on_timeout is None:
+                raise
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
                 raise
             retry = self._retry_sandbox(self.on_timeout)
             try:
-                recording = retry.read(path)
+                recording = retry.read(path, timeout_s=remaining)
             except C3DError:
-                raise timeout from None
-            note = f"the primary reader did not finish within {self.timeout_s:g} s"
+                raise ReaderTimeout(
+                    f"the C3D readers did not finish within the {budget:.3g} s allowed for this file"
+                ) from None
+            note = f"the primary reader did not finish within {primary:.3g} s"
             return dataclasses.replace(recording, warnings=(note, *recording.warnings))
 
     def _retry_sandbox(self, target: str) -> ReaderSandbox:
@@ -179,7 +198,7 @@ class ReaderSandbox:
                 )
             return self._retry
 
-    def _read_once(self, path: str | os.PathLike[str]) -> Recording:
+    def _read_once(self, path: str | os.PathLike[str], timeout_s: float) -> Recording:
         # The child's working directory is not necessarily ours.
         absolute = os.path.abspath(os.fspath(path))
         with self._lock:
@@ -188,7 +207,7 @@ class ReaderSandbox:
             child = self._live_child()
             child.tasks += 1
             try:
-                kind, value = self._exchange(child, absolute)
+                kind, value = self._exchange(child, absolute, timeout_s)
             except BaseException:
                 # Whatever interrupted the exchange (a KeyboardInterrupt, say)
                 # left a reply in flight that would answer the next request.
@@ -212,18 +231,19 @@ class ReaderSandbox:
             child = None
         return child or self._start()
 
-    def _exchange(self, child: _Child, path: str) -> tuple[str, object]:
+    def _exchange(self, child: _Child, path: str, timeout_s: float) -> tuple[str, object]:
         try:
             child.conn.send_bytes(os.fsencode(path))
-            answered = child.conn.poll(self.timeout_s)
+            answered = child.conn.poll(timeout_s)
         except OSError:  # died before taking the request; the read below says how
             answered = True
         if not answered:
             self._kill()
             logger.warning(
-                "C3D reader timed out", extra={"c3d_path": path, "timeout_s": self.timeout_s}
+                "C3D reader timed out",
+                extra={"c3d_path": path, "timeout_s": timeout_s, "target": self.target},
             )
-            raise ReaderTimeout(f"the C3D reader did not finish within {self.timeout_s:g} s")
+            raise ReaderTimeout(f"the C3D reader did not finish within {timeout_s:.3g} s")
         try:
             return receive_reply(child.conn, child.sock)
         except (EOFError, OSError):
