@@ -26,13 +26,13 @@ from typing import Any, Final, cast
 from sqlalchemy import Select, Table, case, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
-from services.analysis.selection import unknown_labels
 from services.c3d import ezc3d_backend, pyc3d_backend
 from services.comparison_runs import ALGORITHM_VERSION
 from services.db.models import ComparisonRow, RecordingRow, utcnow
 from services.db.models_batches import BatchItemRow, BatchKind, BatchRow
 from services.errors import DomainError, FieldError
 from services.options import parse_options, validate_options
+from services.options_fit import option_problems, stored_recordings
 from services.pagination import Page, SortKey, fetch_page
 from services.webhooks.events import enqueue_event
 
@@ -144,32 +144,25 @@ def create_compare_batch(
 
     Validated as ``create_comparison`` validates one: ``InvalidOptions`` for the
     options themselves; ``InvalidBatch`` naming each pair whose recording is
-    not the tenant's or lacks a marker the options name; ``BatchTooLarge``.
+    not the tenant's or to which the options cannot apply (``options_fit``);
+    ``BatchTooLarge``.
     """
     if len(pairs) > max_items:
         raise BatchTooLarge(len(pairs), max_items, "pairs")
     validated = validate_options(options)
     parsed = parse_options(validated)
     wanted = {recording_id for pair in pairs for recording_id in pair}
-    # A comprehension, not dict(result): a Result has keys() and would be read as a mapping.
-    markers: dict[uuid.UUID, list[Any]] = {
-        recording_id: labels
-        for recording_id, labels in session.execute(
-            select(RecordingRow.id, RecordingRow.markers).where(
-                RecordingRow.tenant_id == tenant_id, RecordingRow.id.in_(wanted)
-            )
-        )
-    }
+    stored = stored_recordings(session=session, tenant_id=tenant_id, recording_ids=wanted)
     errors: list[FieldError] = []
     checked: dict[tuple[uuid.UUID, uuid.UUID], list[FieldError]] = {}
     for index, (reference_id, candidate_id) in enumerate(pairs):
         for name, recording_id in (("reference_id", reference_id), ("candidate_id", candidate_id)):
-            if recording_id not in markers:
+            if recording_id not in stored:
                 errors.append(FieldError(f"pairs.{index}.{name}", f"no recording {recording_id}"))
-        if reference_id in markers and candidate_id in markers:
+        if reference_id in stored and candidate_id in stored:
             key = (reference_id, candidate_id)
-            if key not in checked:  # pairs repeat; the labels check is per pair of recordings
-                checked[key] = unknown_labels(parsed, markers[reference_id], markers[candidate_id])
+            if key not in checked:  # pairs repeat; the check is per pair of recordings
+                checked[key] = option_problems(parsed, stored[reference_id], stored[candidate_id])
             errors += [FieldError(f"pairs.{index}.{e.field}", e.message) for e in checked[key]]
         if len(errors) >= _MAX_ERRORS:
             break

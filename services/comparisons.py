@@ -12,12 +12,12 @@ from typing import Any, Final
 from sqlalchemy import or_, select
 from sqlalchemy.orm import Session
 
-from services.analysis.selection import unknown_labels
 from services.comparison_results import get_result
 from services.comparison_runs import ALGORITHM_VERSION, INTERNAL_ERROR, run_comparison
 from services.db.models import ComparisonResultRow, ComparisonRow, ComparisonStatus, RecordingRow
 from services.errors import InvalidOptions, InvalidSort, RecordingNotFound
 from services.options import parse_options, validate_options
+from services.options_fit import option_problems, stored_recordings
 from services.pagination import Page, SortKey, fetch_page
 
 __all__ = [
@@ -56,19 +56,13 @@ def create_comparison(
     Raises ``InvalidOptions`` (naming the bad fields) and ``RecordingNotFound``.
     """
     validated = validate_options(options)
-    found: dict[uuid.UUID, list[str]] = {
-        row.id: row.markers
-        for row in session.execute(
-            select(RecordingRow.id, RecordingRow.markers).where(
-                RecordingRow.tenant_id == tenant_id,
-                RecordingRow.id.in_({reference_id, candidate_id}),
-            )
-        )
-    }
+    found = stored_recordings(
+        session=session, tenant_id=tenant_id, recording_ids=(reference_id, candidate_id)
+    )
     for recording_id in (reference_id, candidate_id):
         if recording_id not in found:
             raise RecordingNotFound(recording_id)
-    problems = unknown_labels(parse_options(validated), found[reference_id], found[candidate_id])
+    problems = option_problems(parse_options(validated), found[reference_id], found[candidate_id])
     if problems:
         raise InvalidOptions(problems)
     row = ComparisonRow(

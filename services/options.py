@@ -25,6 +25,14 @@ from pydantic import (
 from services.errors import FieldError, InvalidOptions
 
 _Label = Annotated[str, Field(min_length=1, max_length=255)]
+# Bounds on numbers, so that no option overflows when multiplied by a rate
+# (start_s = 1e308 once reached the worker): finite, and no more than a
+# recording could mean. A million seconds is 11.6 days of capture.
+MAX_SECONDS = 1e6
+MAX_HZ = 1e6
+MAX_WEIGHT = 1e6
+_Weight = Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]
+_Seconds = Annotated[float, Field(gt=0, le=MAX_SECONDS, allow_inf_nan=False)]
 
 
 class _Options(BaseModel):
@@ -42,7 +50,7 @@ class GapFillOptions(_Options):
 
 
 class LowpassOptions(_Options):
-    cutoff_hz: float = Field(gt=0, allow_inf_nan=False)
+    cutoff_hz: float = Field(gt=0, le=MAX_HZ, allow_inf_nan=False)
     order: int = Field(default=4, ge=1, le=8)
 
 
@@ -63,8 +71,8 @@ class SpaceOptions(_Options):
 
 class TimeOptions(_Options):
     mode: Literal["none", "lag", "dtw"] = "none"
-    max_lag_s: float | None = Field(default=None, gt=0, allow_inf_nan=False)
-    dtw_window_s: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    max_lag_s: _Seconds | None = None
+    dtw_window_s: _Seconds | None = None
 
 
 class CycleOptions(_Options):
@@ -76,8 +84,8 @@ class CycleOptions(_Options):
     marker: _Label | None = None  # the reference's label; mapped for the candidate
     # A lab axis, or its opposite: cycles start at the minima along it.
     axis: Literal["auto", "x", "y", "z", "-x", "-y", "-z"] = "auto"
-    min_period_s: float | None = Field(default=None, gt=0, allow_inf_nan=False)
-    max_period_s: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    min_period_s: _Seconds | None = None
+    max_period_s: _Seconds | None = None
     points: int = Field(default=101, ge=11, le=1001)
     pairing: Literal["mean", "index"] = "mean"
 
@@ -93,8 +101,8 @@ class MarkerOptions(_Options):
     # reference label -> candidate label, for files whose marker sets are named differently
     map: dict[_Label, _Label] = Field(default_factory=dict, max_length=1000)
     subset: list[_Label] | None = Field(default=None, min_length=1, max_length=1000)
-    weights: dict[_Label, Annotated[float, Field(ge=0, allow_inf_nan=False)]] = Field(
-        default_factory=dict, max_length=1000
+    weights: dict[_Label, Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]] = (
+        Field(default_factory=dict, max_length=1000)
     )
 
     @field_validator("map")
@@ -107,8 +115,8 @@ class MarkerOptions(_Options):
 
 
 class WindowOptions(_Options):
-    start_s: float | None = Field(default=None, ge=0, allow_inf_nan=False)
-    end_s: float | None = Field(default=None, gt=0, allow_inf_nan=False)
+    start_s: float | None = Field(default=None, ge=0, le=MAX_SECONDS, allow_inf_nan=False)
+    end_s: _Seconds | None = None
 
     @model_validator(mode="after")
     def _ordered(self) -> WindowOptions:

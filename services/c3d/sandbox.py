@@ -181,7 +181,8 @@ class ReaderSandbox:
                 recording = retry.read(path, timeout_s=remaining)
             except C3DError:
                 raise ReaderTimeout(
-                    f"the C3D readers did not finish within the {budget:.3g} s allowed for this file"
+                    "the C3D readers did not finish within the "
+                    f"{budget:.3g} s allowed for this file"
                 ) from None
             note = f"the primary reader did not finish within {primary:.3g} s"
             return dataclasses.replace(recording, warnings=(note, *recording.warnings))

@@ -319,8 +319,11 @@ def test_marker_labels_in_options_are_checked_against_the_recordings(
 def test_options_the_recordings_cannot_satisfy_fail_the_comparison_with_the_reason(
     api: httpx.Client, recordings: dict[str, dict[str, Any]]
 ) -> None:
-    # Valid options, but the files are at 50 Hz: a 40 Hz cutoff is above Nyquist.
-    options = {"preprocess": {"lowpass": {"cutoff_hz": 40}}}
+    # Valid options that name only markers the files have, but weigh every one
+    # of them 0: only the run, once markers are paired, finds nothing to compare.
+    # (A cutoff above Nyquist is refused at request time: test_options_fit_api.py.)
+    labels = recordings["reference"]["markers"]
+    options = {"markers": {"weights": dict.fromkeys(labels, 0.0)}}
     ids = {
         "reference_id": recordings["reference"]["id"],
         "candidate_id": recordings["candidate"]["id"],
@@ -330,4 +333,4 @@ def test_options_the_recordings_cannot_satisfy_fail_the_comparison_with_the_reas
     done = wait_for(api, response.json()["id"])
     assert done["status"] == "failed"
     assert done["error"]["code"] == "options_not_applicable"
-    assert "Nyquist" in done["error"]["message"]
+    assert "weight of 0" in done["error"]["message"]
