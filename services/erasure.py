@@ -8,7 +8,14 @@ in the caller's transaction; blobs only after it has committed
 Comparisons outlive their recordings: the database sets their
 ``reference_id``/``candidate_id`` to NULL (ON DELETE SET NULL) and their
 numbers stay. A comparison still queued cannot run any more and is failed.
-Comparison results hold labels and indicators, never subject names.
+
+Erasing a subject also removes the name from everything else the tenant
+could have typed it into: as a whole value it is dropped (a tag, a metadata
+value, a batch's selection); inside a longer string, or where dropping it
+would change what a stored document means (comparison options, the results
+and webhook payloads that echo them, error messages, file names), each
+occurrence is replaced by ``REDACTED``. Other subjects' files are not
+searched: a name typed into the bytes of a C3D file is the file's content.
 """
 
 from __future__ import annotations
@@ -23,13 +30,15 @@ from sqlalchemy import Text, cast, delete, or_, select, update
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import ColumnElement
 
-from services.db.models import ComparisonRow, RecordingRow, utcnow
-from services.db.models_batches import BatchRow
+from services.db.models import ComparisonResultRow, ComparisonRow, RecordingRow, utcnow
+from services.db.models_batches import BatchItemRow, BatchRow
 from services.db.models_idempotency import IdempotencyKeyRow
+from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow
 from services.results.curves import CURVES_PREFIX
 from services.storage.blobs import BlobStore, original_key
 
 RECORDING_DELETED: Final = "recording_deleted"
+REDACTED: Final = "[erased]"
 # A blob younger than this may belong to an upload whose row is not committed yet.
 ORPHAN_MIN_AGE_S: Final = 3600.0
 
@@ -68,19 +77,22 @@ def erase_subject(*, session: Session, tenant_id: uuid.UUID, subject: str) -> Er
     erased = _delete_where(
         session, RecordingRow.tenant_id == tenant_id, RecordingRow.subject == subject
     )
-    # A coarse text match first, the exact one in Python (_without).
+    # A coarse text match first, the exact one in Python (_without, _redacted).
     others = session.scalars(
         select(RecordingRow).where(
             RecordingRow.tenant_id == tenant_id,
             or_(
-                RecordingRow.tags.contains([subject]),
+                _mentions(RecordingRow.tags, subject),
                 cast(RecordingRow.meta, Text).contains(subject, autoescape=True),
+                *(_mentions(column, subject) for column in _RECORDING_TEXT),
             ),
         )
     )
     for row in others:
-        row.tags = [tag for tag in row.tags if tag != subject]
-        row.meta = {k: _without(v, subject) for k, v in row.meta.items() if v != subject}
+        row.tags = [_redacted(tag, subject) for tag in row.tags if tag != subject]
+        row.meta = _without(row.meta, subject)
+        for column in _RECORDING_TEXT:
+            setattr(row, column.key, _redacted(getattr(row, column.key), subject))
     # A batch keeps the selection it was asked for, which may name the subject.
     batches = session.scalars(
         select(BatchRow).where(
@@ -90,16 +102,86 @@ def erase_subject(*, session: Session, tenant_id: uuid.UUID, subject: str) -> Er
     )
     for batch in batches:
         batch.request = _without(batch.request, subject)
+    _redact_comparisons(session, tenant_id, subject)
     # Stored answers kept for Idempotency-Key replays echo the uploaded
     # recording, subject included: forget those that mention the name.
     session.execute(
         delete(IdempotencyKeyRow).where(
             IdempotencyKeyRow.tenant_id == tenant_id,
-            cast(IdempotencyKeyRow.response_body, Text).contains(subject, autoescape=True),
+            or_(
+                cast(IdempotencyKeyRow.response_body, Text).contains(subject, autoescape=True),
+                cast(IdempotencyKeyRow.headers, Text).contains(subject, autoescape=True),
+            ),
         )
     )
     session.flush()
     return erased
+
+
+# Text columns of a recording that the uploader typed (the subject column is
+# the erased one itself: those rows are deleted).
+_RECORDING_TEXT: Final = (RecordingRow.filename, RecordingRow.session, RecordingRow.trial)
+
+
+def _mentions(column: Any, subject: str) -> ColumnElement[bool]:
+    return cast(column, Text).contains(subject, autoescape=True)
+
+
+def _redact_comparisons(session: Session, tenant_id: uuid.UUID, subject: str) -> None:
+    """The name out of comparisons' options, results, errors, callbacks and their webhooks.
+
+    Options are redacted in place rather than dropped: a missing field would
+    read back as its default, which is not what was asked for.
+    """
+    comparisons = session.scalars(
+        select(ComparisonRow).where(
+            ComparisonRow.tenant_id == tenant_id,
+            or_(
+                _mentions(ComparisonRow.options, subject),
+                _mentions(ComparisonRow.error_message, subject),
+                _mentions(ComparisonRow.callback_url, subject),
+            ),
+        )
+    )
+    for comparison in comparisons:
+        comparison.options = _redacted(comparison.options, subject)
+        comparison.error_message = _redacted(comparison.error_message, subject)
+        comparison.callback_url = _redacted(comparison.callback_url, subject)
+    results = session.scalars(
+        select(ComparisonResultRow)
+        .join(ComparisonRow, ComparisonRow.id == ComparisonResultRow.comparison_id)
+        .where(ComparisonRow.tenant_id == tenant_id, _mentions(ComparisonResultRow.result, subject))
+    )
+    for result in results:
+        result.result = _redacted(result.result, subject)
+    items = session.scalars(
+        select(BatchItemRow)
+        .join(BatchRow, BatchRow.id == BatchItemRow.batch_id)
+        .where(BatchRow.tenant_id == tenant_id, _mentions(BatchItemRow.error_message, subject))
+    )
+    for item in items:
+        item.error_message = _redacted(item.error_message, subject)
+    deliveries = session.scalars(
+        select(WebhookDeliveryRow).where(
+            WebhookDeliveryRow.tenant_id == tenant_id,
+            or_(
+                _mentions(WebhookDeliveryRow.payload, subject),
+                _mentions(WebhookDeliveryRow.url, subject),
+            ),
+        )
+    )
+    for delivery in deliveries:
+        delivery.payload = _redacted(delivery.payload, subject)
+        delivery.url = _redacted(delivery.url, subject)
+    attempts = session.scalars(
+        select(WebhookAttemptRow)
+        .join(WebhookDeliveryRow, WebhookDeliveryRow.id == WebhookAttemptRow.delivery_id)
+        .where(
+            WebhookDeliveryRow.tenant_id == tenant_id, _mentions(WebhookAttemptRow.error, subject)
+        )
+    )
+    for attempt in attempts:
+        attempt.error = _redacted(attempt.error, subject)
 
 
 def delete_unreferenced(*, session: Session, blobs: BlobStore, keys: Iterable[str]) -> list[str]:
@@ -182,9 +264,25 @@ def _referenced(session: Session, keys: set[str]) -> set[str]:
 
 
 def _without(value: Any, name: str) -> Any:
-    """``value`` with every JSON value equal to ``name`` removed (at any depth)."""
+    """``value`` without ``name``: entries equal to it or keyed by it go (at any depth),
+    and it is redacted inside every other string, keys included."""
     if isinstance(value, dict):
-        return {k: _without(v, name) for k, v in value.items() if v != name}
+        return {
+            _redacted(k, name): _without(v, name)
+            for k, v in value.items()
+            if v != name and k != name
+        }
     if isinstance(value, list):
         return [_without(v, name) for v in value if v != name]
+    return _redacted(value, name)
+
+
+def _redacted(value: Any, name: str) -> Any:
+    """``value`` with every occurrence of ``name`` in its strings (and keys) replaced."""
+    if isinstance(value, str):
+        return value.replace(name, REDACTED)
+    if isinstance(value, dict):
+        return {_redacted(k, name): _redacted(v, name) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_redacted(v, name) for v in value]
     return value

@@ -1,4 +1,4 @@
-"""Options that cannot apply to the stored recordings are a 422 at request time, naming the field."""
+"""Options that cannot apply to the stored recordings: a 422 at request time, naming the field."""
 
 from __future__ import annotations
 
