@@ -38,6 +38,10 @@ def _until(condition: Callable[[], bool]) -> None:
         time.sleep(0.005)
 
 
+def _waiting_for(slots: TenantParseSlots, tenant: uuid.UUID) -> Callable[[], bool]:
+    return lambda: any(t == tenant for _, t in slots._waiting)
+
+
 def test_a_tenant_at_its_share_waits_while_another_takes_the_free_slot() -> None:
     slots = TenantParseSlots(slots=2, tenant_slots=1, queue_per_tenant=5)
     started: list[uuid.UUID] = []
@@ -64,7 +68,7 @@ def test_waiters_that_may_start_are_served_in_arrival_order() -> None:
     _until(lambda: started == [A])
     for tenant in (C, B):
         threads.append(_hold_in_thread(slots, tenant, started, gates[tenant]))
-        _until(lambda tenant=tenant: any(t == tenant for _, t in slots._waiting))
+        _until(_waiting_for(slots, tenant))
     gates[A].set()
     _until(lambda: started == [A, C])
     gates[C].set()
