@@ -20,10 +20,10 @@ from services.c3d.errors import C3DError, ReaderTimeout
 SOURCE: Final = "c3d-parser/tests/data/Sydney/dynamic/S4-AMGait03.c3d"  # a 690 KB gait trial
 SEED: Final = 2
 _TRIES: Final = 2000
-_SHORT_S: Final = 1.0
 # Some mutations make ezc3d allocate for a few seconds and then fail: slow,
-# not hostile. One that is still reading after this long is spinning.
-_CONFIRM_S: Final = 10.0
+# not hostile. One still reading after the last limit is spinning; the
+# shorter ones first keep the slow ones cheap to rule out.
+_LIMITS_S: Final = (1.0, 3.0, 10.0)
 
 
 def _mutate(data: bytes, rng: random.Random) -> bytes:
@@ -52,11 +52,11 @@ def spinning_file(corpus: Path, workdir: Path) -> bytes:
     rng = random.Random(SEED)
     path = workdir / "candidate.c3d"
     # The primary reader alone: the fallback may fail fast on what ezc3d spins on.
-    with ReaderSandbox(timeout_s=_CONFIRM_S) as box:
+    with ReaderSandbox(timeout_s=max(_LIMITS_S)) as box:
         for _ in range(_TRIES):
             candidate = _mutate(data, rng)
             path.write_bytes(candidate)
-            if _spins(box, path, _SHORT_S) and _spins(box, path, _CONFIRM_S):
+            if all(_spins(box, path, limit) for limit in _LIMITS_S):
                 return candidate
     raise AssertionError(f"no mutation of {SOURCE} in {_TRIES} spins the reader")
 
