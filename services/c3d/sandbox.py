@@ -26,7 +26,6 @@ import os
 import signal
 import socket
 import threading
-import time
 from dataclasses import dataclass
 from multiprocessing import get_context
 from multiprocessing.connection import Connection
@@ -166,16 +165,15 @@ class ReaderSandbox:
         budget = self.timeout_s if timeout_s is None else min(timeout_s, self.timeout_s)
         if budget <= 0:
             raise ValueError("a parse needs a positive time budget")
-        deadline = time.monotonic() + budget
         primary = budget if self.on_timeout is None else budget * (1 - RETRY_SHARE)
         try:
             return self._read_once(path, primary)
         except ReaderTimeout:
             if self.on_timeout is None:
                 raise
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise
+            # Parsing time is what the budget counts, not starting or stopping
+            # children (as for the primary): the retry gets what the primary left.
+            remaining = budget - primary
             retry = self._retry_sandbox(self.on_timeout)
             try:
                 recording = retry.read(path, timeout_s=remaining)
