@@ -1,33 +1,54 @@
-# The commands the README names. Everything installs into .venv from the lock file.
+# The commands the README names. Dependencies come from uv.lock (hashes checked):
+# `make run` installs the runtime group only, `make test` adds the dev group.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# uv itself, pinned, in a venv of its own: a fresh machine needs only python3 and
+# PyPI. `make UV=uv run` uses one already on the PATH instead.
+UV_VERSION ?= 0.13.15
+UV_TOOL := .venv-uv
+UV ?= $(UV_TOOL)/bin/uv
+# Bootstrapped only when it is ours to make.
+UV_DEP := $(filter $(UV_TOOL)/bin/uv,$(UV))
+# uv uses the Python that runs make's recipes and never downloads one.
+export UV_PYTHON ?= $(PYTHON)
+export UV_PYTHON_DOWNLOADS ?= never
+export UV_PROJECT_ENVIRONMENT := $(VENV)
 # The browser tests/report drives (Debian's package; `make chromium` installs it).
 CHROMIUM ?= /usr/bin/chromium
 
 .PHONY: run test lint unit bench demo lock clean chromium
 
-$(BIN)/.installed: pyproject.toml requirements.lock
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.lock
-	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps -e .
+$(UV_TOOL)/bin/uv:
+	$(PYTHON) -m venv $(UV_TOOL)
+	$(UV_TOOL)/bin/pip install --quiet --disable-pip-version-check uv==$(UV_VERSION)
+
+# What the service needs and nothing more: the runtime dependencies and the
+# embedded servers. --inexact: a venv `make test` filled keeps its dev tools.
+$(VENV)/.synced-runtime: pyproject.toml uv.lock | $(UV_DEP)
+	$(UV) sync --frozen --no-dev --group embedded --inexact
 	touch $@
+
+# Runtime + dev group, exactly the lock (removes what the lock no longer holds).
+$(VENV)/.synced-dev: pyproject.toml uv.lock | $(UV_DEP)
+	$(UV) sync --frozen
+	touch $@ $(VENV)/.synced-runtime
 
 ## The service: embedded PostgreSQL and Redis unless DATABASE_URL/REDIS_URL are set,
 ## migrations, the API on http://127.0.0.1:$${PORT:-8000} and a worker. Ctrl-C stops all.
-run: $(BIN)/.installed
+run: $(VENV)/.synced-runtime
 	$(BIN)/python -m devstack.run
 
 ## The whole suite: lint, types, then every test (what .ci/run calls).
 test: lint unit
 
-lint: $(BIN)/.installed
+lint: $(VENV)/.synced-dev
 	$(BIN)/ruff check services api worker broker cli client devstack migrations tests benchmarks
 	$(BIN)/ruff format --check services api worker broker cli client devstack migrations tests benchmarks
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-unit: $(BIN)/.installed $(CHROMIUM)
+unit: $(VENV)/.synced-dev $(CHROMIUM)
 	$(BIN)/python -m pytest
 
 ## Debian's chromium: tests/report opens the report page in it (headless). Installed
@@ -39,7 +60,7 @@ $(CHROMIUM):
 	$$install || { $$as_root apt-get update && $$install; }
 
 ## Benchmarks, outside the default suite.
-bench: $(BIN)/.installed
+bench: $(VENV)/.synced-dev
 	$(BIN)/python benchmarks/bench_indicators.py
 	$(BIN)/python benchmarks/bench_parse.py
 	$(BIN)/python benchmarks/bench_analysis.py
@@ -48,17 +69,16 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_batch.py
 
 ## Two synthetic rowing recordings, compared.
-demo: $(BIN)/.installed
+demo: $(VENV)/.synced-runtime
 	mkdir -p data/demo
 	$(BIN)/c3dsim synth data/demo/reference.c3d --strokes 10 --seed 1
 	$(BIN)/c3dsim synth data/demo/candidate.c3d --strokes 10 --seed 2 --noise 2 --variability 0.05
 	$(BIN)/c3dsim compare data/demo/reference.c3d data/demo/candidate.c3d
 
-## Re-pin every dependency after changing pyproject.toml.
-lock:
-	rm -rf /tmp/c3dsim-lock && $(PYTHON) -m venv /tmp/c3dsim-lock
-	/tmp/c3dsim-lock/bin/pip install --quiet -e '.[dev]'
-	/tmp/c3dsim-lock/bin/pip freeze --exclude-editable | grep -v '^-e' > requirements.lock
+## Re-resolve uv.lock after changing pyproject.toml (other pins stay where they are;
+## `make lock LOCK_ARGS=--upgrade` moves everything to the newest allowed).
+lock: | $(UV_DEP)
+	$(UV) lock $(LOCK_ARGS)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(UV_TOOL) .pytest_cache .mypy_cache .ruff_cache

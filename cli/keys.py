@@ -1,4 +1,10 @@
-"""``c3dsim keys create|revoke|list``: the service's API keys, against DATABASE_URL."""
+"""``c3dsim keys create|revoke|list``: the service's API keys, in the service's database.
+
+That is DATABASE_URL's, or with it unset the embedded PostgreSQL that ``make
+run`` keeps in the data directory (C3DSIM_DATA_DIR, ``./data`` by default):
+joined while ``make run`` serves, started for the command and stopped after
+when it does not. Which one was used is said on stderr, every time.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import datetime
 
+from sqlalchemy.engine import make_url
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
@@ -22,8 +29,11 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser = commands.add_parser(
         "keys",
         help="create, revoke and list API keys",
-        description="Manage the service's API keys in the database DATABASE_URL names. "
-        "A key is shown once, when it is created; the database keeps only its hash.",
+        description="Manage the service's API keys in the database DATABASE_URL names or, "
+        "with DATABASE_URL unset, in the embedded PostgreSQL `make run` keeps in the data "
+        "directory (C3DSIM_DATA_DIR, ./data by default; started for the command if `make run` "
+        "is not running). A key is shown once, when it is created; the database keeps only "
+        "its hash.",
     )
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
 
@@ -42,20 +52,65 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 @contextmanager
-def _session() -> Iterator[Session]:
+def _database_url() -> Iterator[str]:
+    """DATABASE_URL, or the embedded database of ``make run`` (running it meanwhile)."""
     settings = get_settings()
-    if settings.database_url is None:
-        raise BadInput("DATABASE_URL is not set (the database holding the keys)")
-    engine = make_engine(settings.database_url)
+    if settings.database_url is not None:
+        shown = make_url(settings.database_url).render_as_string(hide_password=True)
+        _say(f"the database DATABASE_URL names ({shown})")
+        yield settings.database_url
+        return
     try:
-        with make_session_factory(engine)() as session:
-            yield session
-    except DomainError as exc:
-        raise BadInput(exc.message) from exc
-    except SQLAlchemyError as exc:
-        raise BadInput(f"the database refused: {type(exc).__name__}") from exc
+        from devstack.servers import (
+            embedded_pgdata,
+            embedded_postgres_exists,
+            embedded_postgres_running,
+            start_postgres,
+        )
+    except ImportError as exc:  # an install without the `embedded` group (the image)
+        raise BadInput(
+            "DATABASE_URL is not set (the database holding the keys), and the embedded "
+            f"servers of `make run` are not installed here ({exc.name} is missing)"
+        ) from exc
+    data_dir = settings.data_dir
+    pgdata = embedded_pgdata(data_dir)
+    if not embedded_postgres_exists(data_dir):
+        raise BadInput(
+            f"DATABASE_URL is not set and {data_dir.resolve()} holds no embedded database: "
+            "`make run` makes one there on its first start (C3DSIM_DATA_DIR names another "
+            "data directory; DATABASE_URL another server)"
+        )
+    if embedded_postgres_running(data_dir):
+        _say(f"the embedded PostgreSQL in {pgdata} (running: `make run` serves it)")
+    else:
+        _say(
+            f"the embedded PostgreSQL in {pgdata} (`make run` is not running: "
+            "started for this command, stopped after)"
+        )
+    handle = start_postgres(data_dir)
+    try:
+        yield handle.url
     finally:
-        engine.dispose()
+        handle.stop()
+
+
+def _say(database: str) -> None:
+    print(f"c3dsim keys: using {database}", file=sys.stderr, flush=True)
+
+
+@contextmanager
+def _session() -> Iterator[Session]:
+    with _database_url() as url:
+        engine = make_engine(url)
+        try:
+            with make_session_factory(engine)() as session:
+                yield session
+        except DomainError as exc:
+            raise BadInput(exc.message) from exc
+        except SQLAlchemyError as exc:
+            raise BadInput(f"the database refused: {type(exc).__name__}") from exc
+        finally:
+            engine.dispose()
 
 
 def _create(args: argparse.Namespace) -> int:

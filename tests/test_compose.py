@@ -118,13 +118,46 @@ def test_api_and_worker_share_no_volume_only_the_object_store(compose: dict) -> 
     assert "blobs" not in compose["volumes"]
 
 
+def _stages(dockerfile: str) -> list[list[str]]:
+    """The Dockerfile's instructions, one list per stage (continuation lines joined)."""
+    text = dockerfile.replace("\\\n", " ")
+    stages: list[list[str]] = []
+    for line in text.splitlines():
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("FROM "):
+            stages.append([])
+        stages[-1].append(line)
+    return stages
+
+
+def test_the_image_is_built_from_the_runtime_group_of_the_lock_in_two_stages() -> None:
+    builder, final = _stages((REPO / "Dockerfile").read_text())
+    assert builder[0].endswith(" AS builder")
+    syncs = [line for line in builder if line.startswith("RUN uv sync")]
+    assert syncs, builder
+    for sync in syncs:
+        # The lock as it is (hashes checked), and neither the dev group nor the
+        # embedded servers (the image's servers are the official images).
+        assert "--frozen" in sync and "--no-dev" in sync, sync
+        assert "--group" not in sync and "--all-groups" not in sync, sync
+    assert "COPY pyproject.toml uv.lock ./" in builder
+    # The final stage takes the venv, not uv or the build's caches.
+    assert "COPY --from=builder /app/.venv /app/.venv" in final
+    assert not any("uv" in line.split() for line in final if line.startswith("RUN"))
+
+
 def test_dockerfile_copies_what_the_commands_need() -> None:
+    _builder, final = _stages((REPO / "Dockerfile").read_text())
     sources = {
         source
-        for line in (REPO / "Dockerfile").read_text().splitlines()
-        if line.startswith("COPY ")
+        for line in final
+        if line.startswith("COPY ") and "--from=" not in line
         for source in shlex.split(line)[1:-1]
     }
-    needed = {"requirements.lock", "pyproject.toml", "alembic.ini"}
-    needed |= {"services", "api", "worker", "migrations"}
+    needed = {"pyproject.toml", "alembic.ini"}
+    needed |= {"services", "api", "worker", "broker", "cli", "client", "devstack", "migrations"}
     assert needed <= sources
+    # The commands (uvicorn, celery, alembic) are the venv's.
+    assert any("PATH=/app/.venv/bin:$PATH" in line for line in final if line.startswith("ENV"))

@@ -273,6 +273,16 @@ def test_without_json_the_summary_lists_each_rejection_with_its_reason(
     assert len([line for line in captured.err.splitlines() if line.strip()]) == 5
 
 
+def _sigint_as_a_terminal_delivers_it() -> None:
+    """In the child, before exec: SIGINT back to its default action.
+
+    A suite started in the background by a non-interactive shell inherits SIGINT
+    ignored (POSIX, for `cmd &`), and Python then installs no KeyboardInterrupt
+    handler: the ingest would never see the Ctrl-C this test sends.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.timeout(INGEST_TIMEOUT_S)
 def test_ctrl_c_stops_the_ingest_with_a_summary_and_a_rerun_finishes_it(
     first_run: Run, stack: Stack, new_tenant_key: Callable[[str], str]
@@ -283,6 +293,7 @@ def test_ctrl_c_stops_the_ingest_with_a_summary_and_a_rerun_finishes_it(
     process = subprocess.Popen(
         command, cwd=REPO, env=environment, stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_sigint_as_a_terminal_delivers_it,
     )  # fmt: skip
     try:
         while len(stored(stack, key)) < KILL_AFTER_STORED // 2:
