@@ -254,3 +254,19 @@ def test_keys_say_where_to_look_when_the_data_directory_holds_no_database(
     assert f"{tmp_path / 'nowhere'} holds no embedded database" in result.stderr
     assert "`make run` makes one there on its first start" in result.stderr
     assert not (tmp_path / "nowhere").exists()
+
+
+def test_a_restart_banner_prints_the_same_keys_command_as_the_first(tmp_path: Path) -> None:
+    """The first start's command is run above; a restart (no key made) prints the same one."""
+    from devstack.run import _key_banner, keys_command
+    from services.settings import Settings
+
+    settings = Settings.model_validate({"C3DSIM_DATA_DIR": str(tmp_path / "data")})
+    command = keys_command(settings)
+    assert command.startswith(f"C3DSIM_DATA_DIR={(tmp_path / 'data').resolve()} ")
+    assert command.endswith("c3dsim keys create --tenant NAME")
+    assert f"`{command}` makes one" in _key_banner("http://127.0.0.1:1", None, settings)
+    assert f"more: `{command}`" in _key_banner("http://127.0.0.1:1", "c3d_x", settings)
+    # The default data directory (./data of the checkout): nothing to spell out.
+    default = Settings.model_validate({"C3DSIM_DATA_DIR": "data"})
+    assert keys_command(default).split()[1:] == ["keys", "create", "--tenant", "NAME"]
