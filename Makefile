@@ -3,8 +3,8 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# uv itself, pinned, in a venv of its own: a fresh machine needs only python3 and
-# PyPI. `make UV=uv run` uses one already on the PATH instead.
+# uv itself, pinned, in a directory of its own: a fresh machine needs only python3
+# and PyPI. `make UV=uv run` uses one already on the PATH instead.
 UV_VERSION ?= 0.13.15
 UV_TOOL := .venv-uv
 UV ?= $(UV_TOOL)/bin/uv
@@ -19,9 +19,12 @@ CHROMIUM ?= /usr/bin/chromium
 
 .PHONY: run test lint unit bench demo lock clean chromium
 
+# The python3's own pip into a directory (seconds); a venv with pip in it where
+# python3 has no usable pip (an externally managed one that refuses, say).
 $(UV_TOOL)/bin/uv:
-	$(PYTHON) -m venv $(UV_TOOL)
-	$(UV_TOOL)/bin/pip install --quiet --disable-pip-version-check uv==$(UV_VERSION)
+	$(PYTHON) -m pip install --quiet --disable-pip-version-check --target $(UV_TOOL) uv==$(UV_VERSION) \
+	  || { rm -rf $(UV_TOOL) && $(PYTHON) -m venv $(UV_TOOL) \
+	       && $(UV_TOOL)/bin/pip install --quiet --disable-pip-version-check uv==$(UV_VERSION); }
 
 # What the service needs and nothing more: the runtime dependencies and the
 # embedded servers. --inexact: a venv `make test` filled keeps its dev tools.
