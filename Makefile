@@ -42,6 +42,12 @@ $(VENV)/.synced-dev: pyproject.toml uv.lock | $(UV_DEP)
 run: $(VENV)/.synced-runtime
 	$(BIN)/python -m devstack.run
 
+# Bytecode caches in the checkout and its venv (both ignored by git), even where
+# the environment sets PYTHONDONTWRITEBYTECODE: every process of a start (the
+# runner, the API, the worker, the sandboxes; the suite's stacks) imports scipy,
+# numba and FastAPI, seconds of CPU each when compiled from source every time.
+run unit: export PYTHONDONTWRITEBYTECODE :=
+
 ## The whole suite: lint, types, then every test (what .ci/run calls).
 test: lint unit
 

@@ -34,6 +34,13 @@ from services.settings import Settings, get_settings
 log = logging.getLogger("c3dsim.run")
 
 _STOP_GRACE_S = 15.0
+# A first start on a busy machine imports everything without bytecode caches
+# (scipy, numba, FastAPI: tens of seconds of CPU across the processes).
+_READY_TIMEOUT_S = 180.0
+
+
+class StartFailed(RuntimeError):
+    """A child exited during the start, or the API never answered: said in one line."""
 
 
 def _environment(settings: Settings, database_url: str, redis_url: str) -> dict[str, str]:
@@ -102,7 +109,7 @@ def wait_ready(
     while time.monotonic() < deadline:
         for process in processes:
             if process.poll() is not None:
-                raise RuntimeError(f"process {process.pid} exited with {process.returncode}")
+                raise StartFailed(f"process {process.pid} exited with {process.returncode}")
         try:
             if httpx.get(f"{url}/readyz", timeout=1.0).status_code == 200:
                 return True
@@ -112,7 +119,7 @@ def wait_ready(
             return False
         if stop is None:
             time.sleep(0.1)
-    raise RuntimeError(f"the API did not become ready at {url} within {timeout_s:g} s")
+    raise StartFailed(f"the API did not become ready at {url} within {timeout_s:g} s")
 
 
 def _bootstrap_key(database_url: str) -> str | None:
@@ -232,7 +239,7 @@ def _serve(settings: Settings, stack: ExitStack, shutdown: _Shutdown) -> int:
     }
     stack.callback(stop_processes, list(children.values()), _STOP_GRACE_S, lambda: shutdown.hurried)
     url = f"http://127.0.0.1:{settings.port}"
-    if not wait_ready(url, list(children.values()), timeout_s=60.0, stop=stop):
+    if not wait_ready(url, list(children.values()), timeout_s=_READY_TIMEOUT_S, stop=stop):
         return 0
     database = "DATABASE_URL" if settings.database_url else "embedded PostgreSQL"
     queue = "REDIS_URL" if settings.redis_url else "embedded Redis"
@@ -266,6 +273,9 @@ def main() -> int:
     with ExitStack() as stack:
         try:
             code = _serve(settings, stack, shutdown)
+        except StartFailed as exc:
+            log.error("c3dsim did not start: %s (the log above says why); stopping", exc)
+            code = 1
         except Exception as exc:
             if not shutdown.requested.is_set():
                 raise
