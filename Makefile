@@ -48,10 +48,11 @@ run: $(VENV)/.synced-runtime
 # numba and FastAPI, seconds of CPU each when compiled from source every time.
 run unit: export PYTHONDONTWRITEBYTECODE :=
 
-## The whole suite: lint, types, then every test (what .ci/run calls).
+## The whole suite: the lock, lint, types, then every test (what .ci/run calls).
 test: lint unit
 
 lint: $(VENV)/.synced-dev
+	$(UV) lock --check
 	$(BIN)/ruff check services api worker broker cli client devstack migrations tests benchmarks
 	$(BIN)/ruff format --check services api worker broker cli client devstack migrations tests benchmarks
 	$(BIN)/mypy
