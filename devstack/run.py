@@ -233,14 +233,19 @@ def _serve(settings: Settings, stack: ExitStack, shutdown: _Shutdown) -> int:
     if stop.is_set():
         return 0
     env = _environment(settings, database_url, redis_url)
-    children = {
-        "API": _spawn(api_command(settings.port), env),
-        "worker": _spawn(worker_command(settings.worker_concurrency), env),
-    }
-    stack.callback(stop_processes, list(children.values()), _STOP_GRACE_S, lambda: shutdown.hurried)
+    children: dict[str, subprocess.Popen[bytes]] = {}
+    stack.callback(
+        lambda: stop_processes(list(children.values()), _STOP_GRACE_S, lambda: shutdown.hurried)
+    )
+    # The API first, the worker once the API answers: on a first start the
+    # worker then imports scipy, numba and the rest from the bytecode the API
+    # wrote, instead of compiling the same modules beside it on the same cores.
+    # Work queued meanwhile waits in Redis.
+    children["API"] = _spawn(api_command(settings.port), env)
     url = f"http://127.0.0.1:{settings.port}"
-    if not wait_ready(url, list(children.values()), timeout_s=_READY_TIMEOUT_S, stop=stop):
+    if not wait_ready(url, [children["API"]], timeout_s=_READY_TIMEOUT_S, stop=stop):
         return 0
+    children["worker"] = _spawn(worker_command(settings.worker_concurrency), env)
     database = "DATABASE_URL" if settings.database_url else "embedded PostgreSQL"
     queue = "REDIS_URL" if settings.redis_url else "embedded Redis"
     print(
