@@ -218,11 +218,13 @@ def test_the_banners_keys_command_makes_a_key_the_running_api_accepts_and_sigter
 
 def test_kill_9_of_the_runner_leaves_no_process_of_the_stack(runner: Runner) -> None:
     processes = runner.stack()
-    names = [p.name() for p in processes]
-    # What is checked: the runner, the guard, the API, the worker and its pool
-    # (python), Redis, the postmaster and its own processes.
-    assert {"redis-server", "postgres"} <= set(names), names
-    assert sum(name.startswith("python") for name in names) >= 5, names
+    names = {p.name() for p in processes}
+    commands = " | ".join(" ".join(p.cmdline()) for p in processes)
+    # What is checked: the runner, the guard, the API, the worker (and whatever
+    # they started), Redis, the postmaster and its own processes.
+    assert {"redis-server", "postgres"} <= names, names
+    for part in ("-m devstack.run", "-m devstack.guard", "-m uvicorn", "-m celery"):
+        assert part in commands, commands
 
     runner.process.kill()
     assert runner.process.wait(10) == -signal.SIGKILL
