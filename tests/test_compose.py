@@ -161,3 +161,21 @@ def test_dockerfile_copies_what_the_commands_need() -> None:
     assert needed <= sources
     # The commands (uvicorn, celery, alembic) are the venv's.
     assert any("PATH=/app/.venv/bin:$PATH" in line for line in final if line.startswith("ENV"))
+
+
+def test_the_build_context_leaves_out_the_venvs_and_the_data_directory() -> None:
+    ignored = {
+        line.strip()
+        for line in (REPO / ".dockerignore").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    }
+    assert {".venv", ".venv-uv", "data", ".git"} <= ignored
+    # ...and nothing the Dockerfile copies.
+    copied = {
+        source
+        for stage in _stages((REPO / "Dockerfile").read_text())
+        for line in stage
+        if line.startswith("COPY ") and "--from=" not in line
+        for source in shlex.split(line)[1:-1]
+    }
+    assert not copied & ignored
