@@ -17,6 +17,7 @@ from api import (
     erasure,
     health,
     metrics,
+    openapi,
     problems,
     recordings,
     report,
@@ -25,6 +26,7 @@ from api import (
 )
 from api.completions import Completions
 from api.deps import AppServices
+from api.gate import RequestGate
 from api.middleware import RequestContextMiddleware
 from api.sandboxes import SandboxPool
 from broker.queue import make_celery
@@ -107,6 +109,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=_version(),
         summary="How similar are two recorded 3D movements? C3D in, similarity indicators out.",
         lifespan=lifespan,
+        # Served by api.openapi from this server's own files, not a CDN.
+        docs_url=None,
+        redoc_url=None,
     )
     app.include_router(recordings.router)
     app.include_router(comparisons.router)
@@ -118,6 +123,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(erasure.router)
     app.include_router(health.router)
     problems.install(app)
+    openapi.install(app, settings)
+    # Inside the request context (its refusals carry a request id and are
+    # logged), outside everything that reads a body.
+    app.add_middleware(RequestGate, settings=settings)
     app.add_middleware(RequestContextMiddleware)
     # Last, so outermost: it counts the status the client got, a 500 included.
     metrics.install(app)

@@ -114,19 +114,119 @@ async def _within_rate_limit(request: Request, owner: KeyOwner) -> None:
         )
 
 
-async def require_tenant(
-    request: Request,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-) -> uuid.UUID:
-    """The tenant whose active key the request carries; 401 otherwise."""
-    if credentials is None:
+class UnknownKeyLimiter:
+    """Unknown or revoked keys per client address in a fixed one-minute window, in this process.
+
+    Checked before the key is looked up: an address guessing keys is answered
+    429 from memory, without a database query. Per process, not in Redis: the
+    point is to spare the database, and a request that would need a Redis
+    round trip to be refused would not be much cheaper than the lookup.
+    """
+
+    def __init__(self, limit_per_minute: int, max_addresses: int = 10_000) -> None:
+        self.limit = limit_per_minute
+        self.max_addresses = max_addresses
+        self._window = -1
+        self._failures: dict[str, int] = {}
+
+    def _current(self, now: float) -> dict[str, int]:
+        window = int(now // _WINDOW_S)
+        if window != self._window:
+            self._window, self._failures = window, {}
+        return self._failures
+
+    def retry_after_s(self, address: str, now: float) -> int | None:
+        """Seconds until ``address`` may try again; None while it is within its limit."""
+        if self.limit <= 0 or self._current(now).get(address, 0) < self.limit:
+            return None
+        return max(1, math.ceil((self._window + 1) * _WINDOW_S - now))
+
+    def failed(self, address: str, now: float) -> None:
+        failures = self._current(now)
+        if len(failures) >= self.max_addresses and address not in failures:
+            # Bounded memory under a spray of addresses: forget the oldest.
+            failures.pop(next(iter(failures)))
+        failures[address] = failures.get(address, 0) + 1
+
+
+def presented_key(authorization: str | None) -> str:
+    """The key in ``Authorization: Bearer <key>``; a 401 that says what is wrong otherwise."""
+    if authorization is None or not authorization.strip():
         raise _unauthorized(
             "missing_api_key", "this endpoint needs an API key: Authorization: Bearer <key>"
         )
-    owner = await _owner(request, credentials.credentials)
-    if owner is None:
+    scheme, _, key = authorization.strip().partition(" ")
+    if scheme.lower() != "bearer":
+        said = "a key without a scheme" if not key else f"the {scheme!r} scheme"
         raise _unauthorized(
-            "invalid_api_key", "the API key is unknown or revoked", error="invalid_token"
+            "bearer_scheme_missing",
+            f"the Authorization header holds {said}; send it as "
+            "Authorization: Bearer <key> (the `Bearer ` scheme is missing)",
+            error="invalid_request",
         )
+    key = key.strip()
+    if not key:
+        raise _unauthorized(
+            "missing_api_key",
+            "Authorization: Bearer is followed by no key; send Authorization: Bearer <key>",
+            error="invalid_request",
+        )
+    return key
+
+
+def client_address(request: Request) -> str:
+    return request.client.host if request.client is not None else "unknown"
+
+
+async def authenticate_request(
+    request: Request, unknown_keys: UnknownKeyLimiter | None = None
+) -> KeyOwner:
+    """The owner of the request's key, within its rate limit; raises a 401 or 429 ``Problem``.
+
+    Reads the headers only, so it runs before the body is received (``api.gate``).
+    """
+    key = presented_key(request.headers.get("authorization"))
+    key_hash = hash_key(key)
+    owner = _valid_keys.get(key_hash)
+    if owner is None:
+        address = client_address(request)
+        if unknown_keys is not None:
+            retry_after = unknown_keys.retry_after_s(address, time.time())
+            if retry_after is not None:
+                raise Problem(
+                    429,
+                    "too_many_invalid_keys",
+                    f"more than {unknown_keys.limit} unknown or revoked API keys in a minute "
+                    f"from this address; try again in {retry_after} s",
+                    headers={"Retry-After": str(retry_after)},
+                )
+        owner = await run_in_threadpool(_lookup, request, key)
+        if owner is None:
+            if unknown_keys is not None:
+                unknown_keys.failed(address, time.time())
+            raise _unauthorized(
+                "invalid_api_key", "the API key is unknown or revoked", error="invalid_token"
+            )
+        _valid_keys.put(key_hash, owner)
     await _within_rate_limit(request, owner)
+    return owner
+
+
+OWNER_STATE: Final = "key_owner"
+
+
+async def require_tenant(
+    request: Request,
+    # Declares the scheme in OpenAPI; the gate has read the header already.
+    _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+) -> uuid.UUID:
+    """The tenant whose active key the request carries; 401 otherwise.
+
+    The gate (``api.gate``) authenticated the request before its body was read
+    and left the owner in the request's state; an app built without the gate
+    authenticates here.
+    """
+    owner: KeyOwner | None = getattr(request.state, OWNER_STATE, None)
+    if owner is None:
+        owner = await authenticate_request(request)
     return owner.tenant_id

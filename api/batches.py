@@ -15,6 +15,8 @@ from starlette.background import BackgroundTask
 
 from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
 from api.idempotency import IdempotencyDep
+from api.params import Cursor
+from api.openapi import OptionsJSON
 from api.problems import MEDIA_TYPE, Problem
 from broker.queue import publish_batch_items
 from services.batches import (
@@ -34,6 +36,7 @@ from services.batches import (
     list_batches,
 )
 from services.db.models_batches import BatchRow
+from services.text import StoredStr
 
 log = logging.getLogger("c3dsim.api.batches")
 
@@ -57,10 +60,10 @@ class SelectionIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    subject: str | None = Field(default=None, max_length=200, description="either side's")
-    session: str | None = Field(default=None, max_length=200, description="either side's")
+    subject: StoredStr | None = Field(default=None, max_length=200, description="either side's")
+    session: StoredStr | None = Field(default=None, max_length=200, description="either side's")
     status: Literal["succeeded", "failed"] | None = None
-    algorithm_version_not: str | None = Field(default=None, max_length=200)
+    algorithm_version_not: StoredStr | None = Field(default=None, max_length=200)
     older_than_current: bool = Field(
         default=False, description="the current result is not the current algorithm's"
     )
@@ -71,9 +74,9 @@ class ReparseIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    subject: str | None = Field(default=None, max_length=200)
-    session: str | None = Field(default=None, max_length=200)
-    reader_version_not: str | None = Field(default=None, max_length=200)
+    subject: StoredStr | None = Field(default=None, max_length=200)
+    session: StoredStr | None = Field(default=None, max_length=200)
+    reader_version_not: StoredStr | None = Field(default=None, max_length=200)
     outdated: bool = Field(default=False, description="parsed by another version of its reader")
     recompute: bool = Field(
         default=False,
@@ -85,7 +88,7 @@ class BatchCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     pairs: list[Pair] | None = Field(default=None, max_length=_HARD_MAX_PAIRS)
-    options: dict[str, Any] | None = Field(
+    options: OptionsJSON | None = Field(
         default=None,
         description="with `pairs`: the options of every comparison; with `selection`: new "
         "comparisons of the selected ones' pairs with these options (without: the selected "
@@ -265,7 +268,7 @@ def get(batch_id: uuid.UUID, session: SessionDep, tenant_id: TenantDep) -> Batch
 def list_(
     session: SessionDep,
     tenant_id: TenantDep,
-    cursor: str | None = None,
+    cursor: Cursor = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> BatchPage:
     page = list_batches(session=session, tenant_id=tenant_id, cursor=cursor, limit=limit)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 import uuid
 from datetime import datetime
@@ -21,11 +22,14 @@ from api.completions import RECHECK_S
 from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
 from api.forms import MalformedForm
 from api.idempotency import IdempotencyDep
+from api.params import Cursor
+from api.openapi import OptionsJSON, ResultJSON, component
 from api.problems import MEDIA_TYPE, Problem, field_error
 from api.recordings import store_received
 from api.uploads import ReceivedForm, receive_form
 from broker.queue import publish_comparison
 from services.comparisons import (
+    SORTS,
     create_comparison,
     get_comparison,
     get_current_result,
@@ -56,8 +60,8 @@ class ComparisonCreate(BaseModel):
 
     reference_id: uuid.UUID
     candidate_id: uuid.UUID
-    options: dict[str, Any] | None = Field(
-        default=None, description='e.g. {"schema_version": 1, "method": "frame_by_frame"}'
+    options: OptionsJSON | None = Field(
+        default=None, description="the analysis to run (schema 2; `{}` or none: the paper's)"
     )
     callback_url: AnyHttpUrl | None = Field(default=None, max_length=2048)
 
@@ -83,7 +87,7 @@ class ComparisonSummary(BaseModel):
     candidate_id: uuid.UUID | None = Field(description="null once the recording is deleted")
     reference_deleted: bool
     candidate_deleted: bool
-    options: dict[str, Any]
+    options: OptionsJSON = Field(description="as given, every default filled in")
     callback_url: str | None
     created_at: datetime
     started_at: datetime | None
@@ -133,7 +137,7 @@ class ComparisonSummary(BaseModel):
 
 
 class ComparisonOut(ComparisonSummary):
-    result: dict[str, Any] | None = Field(
+    result: ResultJSON | None = Field(
         description="the comparison's result (as `c3dsim compare --json`) once succeeded"
     )
 
@@ -147,16 +151,21 @@ _CREATE_BODY: Final = {
     "requestBody": {
         "required": True,
         "content": {
-            "application/json": {"schema": ComparisonCreate.model_json_schema()},
+            "application/json": {"schema": component(ComparisonCreate)},
             "multipart/form-data": {
                 "schema": {
                     "type": "object",
                     "required": list(FILE_FIELDS),
+                    "additionalProperties": False,
                     "properties": {
                         "reference": {"type": "string", "format": "binary"},
                         "candidate": {"type": "string", "format": "binary"},
-                        "options": {"type": "string", "description": "a JSON object"},
-                        "callback_url": {"type": "string"},
+                        "options": {
+                            "type": "string",
+                            "contentMediaType": "application/json",
+                            "description": "the options as a JSON object (as in the JSON body)",
+                        },
+                        "callback_url": {"type": "string", "format": "uri", "maxLength": 2048},
                     },
                 }
             },
@@ -322,9 +331,11 @@ def requested_wait_s(prefer: str | None) -> float:
         name, _, value = preference.partition("=")
         if name.strip().lower() == "wait":
             try:
-                return min(max(float(value.strip().strip('"')), 0.0), MAX_WAIT_S)
+                seconds = float(value.strip().strip('"'))
             except ValueError:
                 return 0.0  # an unusable preference is ignored, as the RFC asks
+            # nan compares false with everything and would pass min/max as it is.
+            return min(max(seconds, 0.0), MAX_WAIT_S) if not math.isnan(seconds) else 0.0
     return 0.0
 
 
@@ -378,8 +389,8 @@ def list_(
     recording_id: uuid.UUID | None = None,
     subject: StoredText | None = None,
     status: Status | None = None,
-    sort: str = "-created_at",
-    cursor: str | None = None,
+    sort: Annotated[str, Query(json_schema_extra={"enum": list(SORTS)})] = "-created_at",
+    cursor: Cursor = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> ComparisonPage:
     page = list_comparisons(

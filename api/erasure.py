@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from api.deps import ServicesDep, TenantDep
 from api.problems import MEDIA_TYPE
 from services.erasure import delete_unreferenced, erase_subject
+from services.text import StoredStr
 
 router = APIRouter(prefix="/v1/erasures", tags=["erasure"])
 
@@ -23,9 +24,7 @@ _PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
 class ErasureRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    subject: str = Field(
-        min_length=1, max_length=200, pattern="^[^\x00]*$", description="the subject's name"
-    )
+    subject: StoredStr = Field(min_length=1, max_length=200, description="the subject's name")
 
 
 class ErasureOut(BaseModel):

@@ -17,16 +17,18 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from http import HTTPStatus
-from typing import Any, Final
+from typing import Any, Final, Literal
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api.forms import FieldTooLarge, MalformedForm, NotMultipart
+from api.limits import BodyTooLarge
 from services.c3d import C3DError
 from services.errors import (
     ComparisonNotFound,
@@ -78,6 +80,94 @@ class Problem(Exception):
         )
 
 
+# Starlette's and FastAPI's own refusals: a route no path matches, a method
+# the route lacks, a body FastAPI could not decode (not UTF-8, say).
+_HTTP_CODES: Final = {400: "malformed_body", 404: "not_found", 405: "method_not_allowed"}
+
+# Every code the API answers, by status, with what it means: the API
+# description lists them (api.openapi), and the README's error table says the same.
+CODES: Final[dict[int, dict[str, str]]] = {
+    400: {"malformed_body": "the body is not well-formed (JSON, multipart or UTF-8)"},
+    401: {
+        "missing_api_key": "no `Authorization: Bearer <key>` header",
+        "bearer_scheme_missing": "an Authorization header without the `Bearer ` scheme",
+        "invalid_api_key": "the key is unknown or revoked",
+        "missing_metrics_token": "`/metrics` needs its token (C3DSIM_METRICS_TOKEN is set)",
+        "invalid_metrics_token": "the metrics token is wrong",
+    },
+    404: {
+        "not_found": "no such path",
+        "recording_not_found": "no recording with this id for the key's tenant",
+        "comparison_not_found": "no comparison with this id for the key's tenant",
+        "result_not_found": "the comparison has no result of this algorithm version",
+        "batch_not_found": "no batch with this id for the key's tenant",
+        "webhook_not_found": "no webhook with this id for the key's tenant",
+    },
+    405: {"method_not_allowed": "the path does not take this method (see `Allow`)"},
+    409: {
+        "idempotency_key_in_use": "a request with this Idempotency-Key is still being answered",
+        "comparison_not_succeeded": "the comparison has no result yet (its status is named)",
+    },
+    413: {
+        "body_too_large": "the request body is larger than this route accepts",
+        "upload_too_large": "a file is larger than C3DSIM_UPLOAD_LIMIT_BYTES",
+        "batch_too_large": "more items than C3DSIM_BATCH_MAX_ITEMS",
+    },
+    415: {"unsupported_media_type": "send application/json or multipart/form-data"},
+    422: {
+        "validation_error": "an input is invalid; `errors` names each one",
+        "invalid_options": "comparison options are invalid; `errors` names each field",
+        "invalid_cursor": "`cursor` is not one this listing handed out",
+        "invalid_sort": "`sort` names no sortable field",
+        "invalid_batch": "a batch item is invalid; `errors` names it",
+        "idempotency_key_reused": "the Idempotency-Key was used for another request",
+        "unsafe_url": "the URL points at a private or loopback address",
+        "unknown_event_type": "an event type that does not exist",
+        "unknown_marker": "a marker the comparison does not have",
+        "not_c3d": "the file is not C3D",
+        "truncated": "the file ends before its data does",
+        "unsupported": "a C3D variant the readers do not support",
+        "unreadable": "the file could not be read as C3D",
+        "unknown_units": "the file's POINT:UNITS are not a length unit",
+        "reader_crashed": "the reader crashed on this file",
+        "reader_timeout": "reading the file took longer than the parse limit",
+        "reader_out_of_memory": "reading the file needed more memory than allowed",
+    },
+    429: {
+        "rate_limited": "more requests in a minute than C3DSIM_RATE_LIMIT allows for the key",
+        "too_many_invalid_keys": "too many unknown keys from this address in a minute",
+    },
+    503: {
+        "database_unavailable": "PostgreSQL cannot be reached; try again",
+        "blob_store_unavailable": "the object store cannot be reached; try again",
+        "not_ready": "a dependency is down (`/readyz`)",
+    },
+}
+
+
+class ProblemError(BaseModel):
+    field: str = Field(description="dotted path of the input, e.g. `options.cycles.event_label`")
+    in_: Literal["body", "query", "path", "header"] = Field(alias="in")
+    message: str
+
+
+class ProblemDocument(BaseModel):
+    """RFC 9457 problem details, as every error of this API is answered."""
+
+    model_config = ConfigDict(extra="allow", title="Problem")
+
+    type: str = Field(description="`tag:c3dsim,2026:problems/<code>`: names the kind")
+    title: str
+    status: int = Field(ge=400, le=599)
+    detail: str = Field(description="for the person reading it")
+    instance: str = Field(description="the request path")
+    code: str = Field(description="stable, for machines: see the response's codes")
+    request_id: str | None = Field(default=None, description="the id the logs carry")
+    errors: list[ProblemError] | None = Field(
+        default=None, description="one entry per offending input (422)"
+    )
+
+
 def field_error(
     name: str, message: str, *, location: str = "body", code: str = "validation_error"
 ) -> Problem:
@@ -101,7 +191,7 @@ def _validation_errors(errors: Sequence[Any]) -> list[dict[str, Any]]:
     return out
 
 
-def _problem_of(exc: Exception) -> Problem:
+def problem_of(exc: Exception) -> Problem:
     """The problem answering ``exc``; the 500 for anything not known here."""
     if isinstance(exc, Problem):
         return exc
@@ -136,8 +226,12 @@ def _problem_of(exc: Exception) -> Problem:
         return Problem(415, "unsupported_media_type", str(exc))
     if isinstance(exc, MalformedForm):
         return Problem(400, "malformed_body", str(exc))
+    if isinstance(exc, BodyTooLarge):
+        return Problem(
+            413, "body_too_large", exc.detail, extensions={"limit_bytes": exc.limit_bytes}
+        )
     if isinstance(exc, StarletteHTTPException):
-        code = "not_found" if exc.status_code == 404 else f"http_{exc.status_code}"
+        code = _HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
         detail = exc.detail if isinstance(exc.detail, str) else HTTPStatus(exc.status_code).phrase
         if exc.status_code == 404 and detail == "Not Found":
             detail = "no such resource"
@@ -154,7 +248,7 @@ def _problem_of(exc: Exception) -> Problem:
 
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
-    problem = _problem_of(exc)
+    problem = problem_of(exc)
     if problem.status == 503:
         # A server down is the operator's news, not a bug: no traceback.
         log.warning(
@@ -182,7 +276,7 @@ def answer_unhandled(request: Request, exc: Exception) -> JSONResponse:
         exc_info=exc,
         extra={"path": request.url.path, "status": 500},
     )
-    return _problem_of(exc).response(request)
+    return problem_of(exc).response(request)
 
 
 _HANDLED: Final[tuple[type[Exception], ...]] = (
@@ -207,4 +301,8 @@ def install(app: FastAPI) -> None:
         app.add_exception_handler(exc_type, _handle)
 
 
-__all__ = ["MEDIA_TYPE", "Problem", "answer_unhandled", "field_error", "install"]
+__all__ = [
+    "CODES",
+    "MEDIA_TYPE",
+    "Problem",
+    "ProblemDocument", "answer_unhandled", "field_error", "install", "problem_of"]

@@ -17,6 +17,7 @@ from pydantic import BaseModel
 
 from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
 from api.idempotency import IdempotencyDep
+from api.params import Cursor
 from api.problems import MEDIA_TYPE
 from api.uploads import ReceivedFile, ReceivedForm, receive_form
 from services.c3d import C3DError, Recording
@@ -31,6 +32,7 @@ from services.recordings import (
     store_upload,
 )
 from services.storage import original_key
+from services.text import NUL_FREE_PATTERN
 
 router = APIRouter(prefix="/v1/recordings", tags=["recordings"])
 
@@ -96,6 +98,7 @@ class RecordingPage(BaseModel):
     next_cursor: str | None
 
 
+_TEXT_FIELD: Final = {"type": "string", "maxLength": 200, "pattern": NUL_FREE_PATTERN}
 _UPLOAD_FORM: Final = {
     "requestBody": {
         "required": True,
@@ -104,17 +107,22 @@ _UPLOAD_FORM: Final = {
                 "schema": {
                     "type": "object",
                     "required": [FILE_FIELD],
+                    "additionalProperties": False,
                     "properties": {
                         FILE_FIELD: {"type": "string", "format": "binary"},
-                        "subject": {"type": "string"},
-                        "session": {"type": "string"},
-                        "trial": {"type": "string"},
+                        "subject": _TEXT_FIELD,
+                        "session": _TEXT_FIELD,
+                        "trial": _TEXT_FIELD,
                         "tags": {
                             "type": "array",
-                            "items": {"type": "string"},
+                            "items": _TEXT_FIELD,
                             "description": "repeat the field, or separate tags with commas",
                         },
-                        "metadata": {"type": "string", "description": "a JSON object"},
+                        "metadata": {
+                            "type": "string",
+                            "contentMediaType": "application/json",
+                            "description": "a JSON object (nested at most 32 deep)",
+                        },
                     },
                 }
             }
@@ -244,7 +252,7 @@ def list_(
     sha256: Annotated[
         str | None, Query(pattern="^[0-9a-fA-F]{64}$", description="hex SHA-256 of the file")
     ] = None,
-    cursor: str | None = None,
+    cursor: Cursor = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> RecordingPage:
     page = list_recordings(

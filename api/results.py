@@ -10,6 +10,7 @@ from fastapi import APIRouter, Path
 from pydantic import BaseModel, Field
 
 from api.deps import SessionDep, TenantDep
+from api.openapi import ResultJSON
 from api.problems import MEDIA_TYPE, Problem
 from services.comparison_results import get_result, list_results
 from services.db.models import ComparisonResultRow
@@ -59,7 +60,7 @@ class ResultSummary(BaseModel):
 
 
 class ResultOut(ResultSummary):
-    result: dict[str, Any] = Field(description="the full result, as `c3dsim compare --json`")
+    result: ResultJSON = Field(description="the full result, as `c3dsim compare --json`")
 
 
 class ResultList(BaseModel):

@@ -9,7 +9,6 @@ before the error is answered, so that a client still sending hears it.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ from starlette.requests import Request
 
 from api.forms import StreamingForm, drain
 from api.problems import field_error
+from services.json_text import JSONTextError, parse_json
 from services.settings import Settings
 from services.storage import Upload, UploadTooLarge, receive_upload
 
@@ -74,9 +74,10 @@ class ReceivedForm:
         if not text.strip():
             return None
         try:
-            value = json.loads(text)
-        except ValueError as exc:
-            raise field_error(name, f"not valid JSON ({exc})") from None
+            # Bounded: nesting measured before parsing, numbers finite (services.json_text).
+            value = parse_json(text)
+        except JSONTextError as exc:
+            raise field_error(name, str(exc)) from None
         if not isinstance(value, dict):
             raise field_error(name, "must be a JSON object")
         if not _storable(value):

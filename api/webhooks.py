@@ -26,6 +26,7 @@ from services.webhooks import (
     list_endpoints,
     rotate_secret,
 )
+from services.text import StoredStr
 from services.webhooks.endpoints import EVENT_TYPES
 
 router = APIRouter(prefix="/v1/webhooks", tags=["webhooks"])
@@ -37,7 +38,7 @@ class WebhookCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     url: AnyHttpUrl = Field(max_length=2048)
-    event_types: list[str] = Field(
+    event_types: list[StoredStr] = Field(
         min_length=1, description=f"any of {', '.join(EVENT_TYPES)}", examples=[list(EVENT_TYPES)]
     )
 

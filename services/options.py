@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -23,8 +24,17 @@ from pydantic import (
 )
 
 from services.errors import FieldError, InvalidOptions
+from services.text import NUL_FREE_PATTERN, StoredStr, storable
 
-_Label = Annotated[str, Field(min_length=1, max_length=255)]
+# Labels are stored with the comparison (JSONB), so no NUL (services.text).
+_Label = Annotated[StoredStr, Field(min_length=1, max_length=255)]
+# A label as a mapping's key: the same rule, stated for JSON Schema as the
+# object's propertyNames (pydantic would otherwise write patternProperties,
+# which leave other keys unconstrained).
+_LabelKey = Annotated[str, AfterValidator(storable), Field(min_length=1, max_length=255)]
+_LABEL_KEYS: dict[str, Any] = {
+    "propertyNames": {"minLength": 1, "maxLength": 255, "pattern": NUL_FREE_PATTERN}
+}
 # Bounds on numbers, so that no option overflows when multiplied by a rate
 # (start_s = 1e308 once reached the worker): finite, and no more than a
 # recording could mean. A million seconds is 11.6 days of capture.
@@ -99,10 +109,12 @@ class CycleOptions(_Options):
 
 class MarkerOptions(_Options):
     # reference label -> candidate label, for files whose marker sets are named differently
-    map: dict[_Label, _Label] = Field(default_factory=dict, max_length=1000)
+    map: dict[_LabelKey, _Label] = Field(
+        default_factory=dict, max_length=1000, json_schema_extra=_LABEL_KEYS
+    )
     subset: list[_Label] | None = Field(default=None, min_length=1, max_length=1000)
-    weights: dict[_Label, Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]] = (
-        Field(default_factory=dict, max_length=1000)
+    weights: dict[_LabelKey, Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]] = (
+        Field(default_factory=dict, max_length=1000, json_schema_extra=_LABEL_KEYS)
     )
 
     @field_validator("map")

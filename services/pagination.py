@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import binascii
 import json
+import math
 import uuid
 from dataclasses import dataclass
 from datetime import datetime
@@ -20,9 +21,12 @@ from sqlalchemy import ColumnElement, Select, and_, literal, or_, tuple_
 from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from services.errors import InvalidCursor
+from services.json_text import parse_json
 
 T = TypeVar("T")
 MAX_LIMIT: Final = 500
+# Ours are about 100 characters; a sort value (a time, a number) is short.
+MAX_CURSOR_LENGTH: Final = 512
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,9 +102,13 @@ def _encode(key: SortKey, value: Any, row_id: uuid.UUID) -> str:
 
 
 def _decode(cursor: str, key: SortKey) -> tuple[datetime | float | None, uuid.UUID]:
+    # A cursor is untrusted text: bounded in length (ours are ~100 characters)
+    # and in nesting before it is parsed, its number finite (services.json_text).
+    if len(cursor) > MAX_CURSOR_LENGTH:
+        raise InvalidCursor()
     try:
         padded = cursor + "=" * (-len(cursor) % 4)
-        document = json.loads(base64.urlsafe_b64decode(padded.encode()))
+        document = parse_json(base64.urlsafe_b64decode(padded.encode()), max_depth=1)
         if not isinstance(document, dict) or document.get("s") != key.name:
             raise InvalidCursor()
         last_id = uuid.UUID(document["i"])
@@ -113,7 +121,9 @@ def _decode(cursor: str, key: SortKey) -> tuple[datetime | float | None, uuid.UU
                 raise InvalidCursor()
             return moment, last_id
         if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value), last_id
-    except (binascii.Error, UnicodeDecodeError, ValueError, KeyError, TypeError):
+            number = float(value)
+            if math.isfinite(number):
+                return number, last_id
+    except (binascii.Error, ValueError, OverflowError, KeyError, TypeError, AttributeError):
         raise InvalidCursor() from None
     raise InvalidCursor()

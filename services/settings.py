@@ -82,6 +82,11 @@ class Settings(BaseSettings):
 
     # Security: per-key requests per minute (0: no limit).
     rate_limit_per_minute: int = Field(default=0, ge=0, validation_alias="C3DSIM_RATE_LIMIT")
+    # Unknown or revoked keys a client address may try per minute before it is
+    # answered 429 without a database lookup (0: no limit).
+    unknown_key_limit_per_minute: int = Field(
+        default=30, ge=0, validation_alias="C3DSIM_UNKNOWN_KEY_LIMIT"
+    )
 
     # Blob storage: a directory under data_dir (one machine), or an S3 bucket
     # every host reaches (workers elsewhere). S3 credentials are not settings:
