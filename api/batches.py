@@ -84,10 +84,38 @@ class ReparseIn(BaseModel):
     )
 
 
-class BatchCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+def _given(name: str) -> dict[str, Any]:
+    return {"required": [name], "properties": {name: {"not": {"type": "null"}}}}
 
-    pairs: list[Pair] | None = Field(default=None, max_length=_HARD_MAX_PAIRS)
+
+class BatchCreate(BaseModel):
+    # The rules of _one_kind, stated for JSON Schema: exactly one kind, and no
+    # options with reparse.
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "oneOf": [
+                _given("pairs"),
+                _given("selection"),
+                {**_given("reparse"), "not": _given("options")},
+            ],
+            "examples": [
+                {
+                    "pairs": [
+                        {
+                            "reference_id": "0b6f3b5e-8f0e-4a43-9d1c-6f6a1d1f2a10",
+                            "candidate_id": "5c1f9a52-3d7b-4e0e-8a55-2f6c9e1b7d22",
+                        }
+                    ],
+                    "options": {"cycles": {"mode": "auto"}},
+                },
+                {"selection": {"older_than_current": True}},
+                {"reparse": {"outdated": True, "recompute": True}},
+            ],
+        },
+    )
+
+    pairs: list[Pair] | None = Field(default=None, min_length=1, max_length=_HARD_MAX_PAIRS)
     options: OptionsJSON | None = Field(
         default=None,
         description="with `pairs`: the options of every comparison; with `selection`: new "
@@ -99,7 +127,7 @@ class BatchCreate(BaseModel):
 
     @model_validator(mode="after")
     def _one_kind(self) -> BatchCreate:
-        given = [name for name in ("pairs", "selection", "reparse") if getattr(self, name)]
+        given = [name for name in ("pairs", "selection", "reparse") if getattr(self, name) is not None]
         if len(given) != 1:
             raise ValueError("give exactly one of pairs, selection, reparse")
         if self.options is not None and self.reparse is not None:

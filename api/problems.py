@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from api.forms import FieldTooLarge, MalformedForm, NotMultipart
 from api.limits import BodyTooLarge
@@ -247,8 +248,23 @@ def problem_of(exc: Exception) -> Problem:
     return Problem(500, "internal_error", "an unexpected error occurred; it has been logged")
 
 
+def _allowed_methods(request: Request) -> str:
+    """Every method some route takes at this path (Starlette names only the first route's)."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches({**request.scope, "method": "GET"})
+        route_methods = getattr(route, "methods", None)
+        if match is not Match.NONE and route_methods:
+            methods |= set(route_methods)
+    return ", ".join(sorted(methods))
+
+
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
     problem = problem_of(exc)
+    if problem.status == 405:
+        allowed = _allowed_methods(request)
+        if allowed:
+            problem.headers = {**problem.headers, "Allow": allowed}
     if problem.status == 503:
         # A server down is the operator's news, not a bug: no traceback.
         log.warning(

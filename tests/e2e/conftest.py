@@ -30,7 +30,9 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         upload_limit_bytes=UPLOAD_LIMIT_BYTES,
         # A reader that hangs is stopped after this, then tried once more and the
         # fallback reader takes over: a hostile file is answered within 10 s.
-        env={"C3DSIM_PARSE_TIMEOUT_S": str(PARSE_TIMEOUT_S)},
+        # Many tests (and schemathesis's auth checks) send unknown keys from
+        # 127.0.0.1: the per-address limit is tested on its own (tests/api/test_limits.py).
+        env={"C3DSIM_PARSE_TIMEOUT_S": str(PARSE_TIMEOUT_S), "C3DSIM_UNKNOWN_KEY_LIMIT": "100000"},
     ) as running:
         yield running
 

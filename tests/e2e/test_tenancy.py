@@ -143,7 +143,8 @@ def test_no_key_answers_401_with_a_bearer_challenge(anonymous_api: httpx.Client)
 def test_a_key_that_is_not_one_answers_401(anonymous_api: httpx.Client, authorization: str) -> None:
     response = anonymous_api.get("/v1/recordings", headers={"Authorization": authorization})
     body = assert_problem(response, 401)
-    assert body["code"] in {"missing_api_key", "invalid_api_key"}
+    expected = "invalid_api_key" if authorization.startswith("Bearer ") else "bearer_scheme_missing"
+    assert body["code"] == expected
     assert response.headers["www-authenticate"].startswith("Bearer")
 
 
