@@ -15,8 +15,8 @@ from starlette.background import BackgroundTask
 
 from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
 from api.idempotency import IdempotencyDep
-from api.params import Cursor
 from api.openapi import OptionsJSON
+from api.params import Cursor
 from api.problems import MEDIA_TYPE, Problem
 from broker.queue import publish_batch_items
 from services.batches import (
@@ -127,7 +127,9 @@ class BatchCreate(BaseModel):
 
     @model_validator(mode="after")
     def _one_kind(self) -> BatchCreate:
-        given = [name for name in ("pairs", "selection", "reparse") if getattr(self, name) is not None]
+        given = [
+            name for name in ("pairs", "selection", "reparse") if getattr(self, name) is not None
+        ]
         if len(given) != 1:
             raise ValueError("give exactly one of pairs, selection, reparse")
         if self.options is not None and self.reparse is not None:

@@ -22,8 +22,8 @@ from api.completions import RECHECK_S
 from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
 from api.forms import MalformedForm
 from api.idempotency import IdempotencyDep
-from api.params import Cursor
 from api.openapi import OptionsJSON, ResultJSON, component
+from api.params import Cursor
 from api.problems import MEDIA_TYPE, Problem, field_error
 from api.recordings import store_received
 from api.uploads import ReceivedForm, receive_form

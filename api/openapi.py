@@ -79,9 +79,7 @@ class ResultDocument(BaseModel):
 RESULT_MODEL: Final[type[BaseModel]] = ResultDocument
 
 # Schema 2 first: what a client should send. Schema 1 (the paper, exactly) is still read.
-OptionsJSON = Annotated[
-    dict[str, Any], DocumentedAs(ComparisonOptionsV2 | ComparisonOptionsV1)
-]
+OptionsJSON = Annotated[dict[str, Any], DocumentedAs(ComparisonOptionsV2 | ComparisonOptionsV1)]
 ResultJSON = Annotated[dict[str, Any], DocumentedAs(RESULT_MODEL)]
 
 # Valid options of schema 2 (the spec test validates them against the schema
@@ -132,9 +130,7 @@ def component(model: type[BaseModel]) -> dict[str, str]:
 
 def _add_components(schemas: dict[str, Any], models: list[type[BaseModel]]) -> None:
     for model in models:
-        schema = model.model_json_schema(
-            ref_template="#/components/schemas/{model}", by_alias=True
-        )
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}", by_alias=True)
         for name, definition in schema.pop("$defs", {}).items():
             schemas.setdefault(name, definition)
         schemas[model.__name__] = schema

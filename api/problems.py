@@ -321,4 +321,9 @@ __all__ = [
     "CODES",
     "MEDIA_TYPE",
     "Problem",
-    "ProblemDocument", "answer_unhandled", "field_error", "install", "problem_of"]
+    "ProblemDocument",
+    "answer_unhandled",
+    "field_error",
+    "install",
+    "problem_of",
+]

@@ -16,6 +16,7 @@ from pydantic import AnyHttpUrl, BaseModel, ConfigDict, Field
 from api.deps import SessionDep, SettingsDep, TenantDep
 from api.problems import MEDIA_TYPE
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
+from services.text import StoredStr
 from services.webhooks import (
     AllowList,
     callback_secret,
@@ -26,7 +27,6 @@ from services.webhooks import (
     list_endpoints,
     rotate_secret,
 )
-from services.text import StoredStr
 from services.webhooks.endpoints import EVENT_TYPES
 
 router = APIRouter(prefix="/v1/webhooks", tags=["webhooks"])

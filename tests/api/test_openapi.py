@@ -100,7 +100,7 @@ def test_options_are_typed_schema_2_with_defaults(spec: dict[str, Any]) -> None:
     cycles = schemas["CycleOptions"]["properties"]
     assert cycles["event_label"]["default"] == "Foot Strike"
     assert cycles["points"]["default"] == 101
-    assert "schema_version\": 1" not in str(options.get("description", ""))
+    assert 'schema_version": 1' not in str(options.get("description", ""))
 
 
 def test_every_example_validates_against_its_schema(spec: dict[str, Any]) -> None:
@@ -115,7 +115,7 @@ def test_every_example_validates_against_its_schema(spec: dict[str, Any]) -> Non
         for example in examples:
             jsonschema.validate(example, resolved(spec, schema))
             checked += 1
-    for where, node in walk(spec):
+    for _where, node in walk(spec):
         if isinstance(node, dict) and "example" in node and "schema" in node:
             jsonschema.validate(node["example"], resolved(spec, node["schema"]))
             checked += 1
@@ -144,8 +144,10 @@ def test_no_bare_object_where_the_shape_is_known(spec: dict[str, Any]) -> None:
             for key in ("properties", "additionalProperties", "oneOf", "anyOf", "allOf", "$ref")
         )
         open_map = node.get("additionalProperties") is True and "properties" not in node
-        if (not typed or open_map) and not where.rsplit("/", 3)[-1].startswith(free_form) and not any(
-            f"/{name}" in where for name in free_form
+        if (
+            (not typed or open_map)
+            and not where.rsplit("/", 3)[-1].startswith(free_form)
+            and not any(f"/{name}" in where for name in free_form)
         ):
             bare.append(where)
     assert bare == []

@@ -8,6 +8,7 @@ numbers, NUL characters). The known cases of issue 12 are checked by name too.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
 import uuid
@@ -121,10 +122,8 @@ def test_parse_json_reads_what_json_dumps_wrote_within_the_bounds(value: Any) ->
 @settings(max_examples=300, deadline=None)
 @given(st.text(alphabet='[]{}"\\:,0123456789.eE-+ abcnulltruefalse', max_size=300))
 def test_parse_json_never_fails_otherwise_on_json_like_noise(text: str) -> None:
-    try:
+    with contextlib.suppress(JSONTextError):
         parse_json(text)
-    except JSONTextError:
-        pass
 
 
 def test_nesting_depth_ignores_brackets_inside_strings() -> None:

@@ -43,7 +43,9 @@ def head_only(
         *(f"{name}: {value}" for name, value in headers.items()),
     ]
     assert address.hostname is not None and address.port is not None
-    with socket.create_connection((address.hostname, address.port), timeout=timeout_s) as connection:
+    with socket.create_connection(
+        (address.hostname, address.port), timeout=timeout_s
+    ) as connection:
         connection.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
         received = b""
         while b"\r\n\r\n" not in received:

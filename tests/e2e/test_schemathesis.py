@@ -133,8 +133,12 @@ def test_schemathesis_finds_no_failure_with_every_check(
     assert summary is not None and "generated" in summary.group(1), report[-3000:]
     # Nothing could have left the machine: no webhook, no callback, no delivery.
     tenant = "SELECT id FROM tenants WHERE name = :tenant"
-    assert _count(stack, f"SELECT count(*) FROM webhook_endpoints WHERE tenant_id IN ({tenant})") == 0
-    assert _count(stack, f"SELECT count(*) FROM webhook_deliveries WHERE tenant_id IN ({tenant})") == 0
+    assert (
+        _count(stack, f"SELECT count(*) FROM webhook_endpoints WHERE tenant_id IN ({tenant})") == 0
+    )
+    assert (
+        _count(stack, f"SELECT count(*) FROM webhook_deliveries WHERE tenant_id IN ({tenant})") == 0
+    )
     assert (
         _count(
             stack,

@@ -18,6 +18,7 @@ _TIMEOUT_S = 120.0
 class Chromium:
     executable: Path
     profile: Path  # a throwaway --user-data-dir
+    extra: tuple[str, ...] = ()  # more switches, e.g. to take the network away
 
     def _run(self, *arguments: str) -> tuple[str, float]:
         command = [
@@ -31,6 +32,7 @@ class Chromium:
             "--disable-component-update",
             "--disable-sync",
             f"--user-data-dir={self.profile}",
+            *self.extra,
             *arguments,
         ]
         started = time.monotonic()
