@@ -90,7 +90,8 @@ def _given(name: str) -> dict[str, Any]:
 
 class BatchCreate(BaseModel):
     # The rules of _one_kind, stated for JSON Schema: exactly one kind, and no
-    # options with reparse.
+    # options with reparse. No `pairs` example: pairs must name the tenant's
+    # recordings, and a made-up id is refused (422, naming the pair).
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={
@@ -100,15 +101,6 @@ class BatchCreate(BaseModel):
                 {**_given("reparse"), "not": _given("options")},
             ],
             "examples": [
-                {
-                    "pairs": [
-                        {
-                            "reference_id": "0b6f3b5e-8f0e-4a43-9d1c-6f6a1d1f2a10",
-                            "candidate_id": "5c1f9a52-3d7b-4e0e-8a55-2f6c9e1b7d22",
-                        }
-                    ],
-                    "options": {"cycles": {"mode": "auto"}},
-                },
                 {"selection": {"older_than_current": True}},
                 {"reparse": {"outdated": True, "recompute": True}},
             ],

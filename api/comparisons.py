@@ -22,6 +22,7 @@ from api.completions import RECHECK_S
 from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
 from api.forms import MalformedForm
 from api.idempotency import IdempotencyDep
+from api.limits import OPTIONS_JSON_LIMIT_BYTES
 from api.openapi import OptionsJSON, ResultJSON, component
 from api.params import Cursor
 from api.problems import MEDIA_TYPE, Problem, field_error
@@ -47,7 +48,8 @@ router = APIRouter(prefix="/v1/comparisons", tags=["comparisons"])
 
 FILE_FIELDS: Final = ("reference", "candidate")
 TEXT_FIELDS: Final = frozenset({"options", "callback_url"})
-_JSON_LIMIT_BYTES: Final = 64 * 1024
+# The gate (api.gate) refuses more already; this guards an app built without it.
+_JSON_LIMIT_BYTES: Final = OPTIONS_JSON_LIMIT_BYTES
 _PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
 
 Status = Literal["queued", "running", "succeeded", "failed"]

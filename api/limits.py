@@ -15,9 +15,12 @@ from starlette.exceptions import HTTPException
 
 from services.settings import Settings
 
-# JSON bodies: a comparison request, a webhook, an erasure. Options are the
-# largest part, and even a full marker map stays far below this.
+# JSON bodies without options: a webhook, an erasure.
 JSON_LIMIT_BYTES: Final = 64 * 1024
+# With options (a comparison, a batch): the largest valid options, 1,000 marker
+# pairs in the map plus a subset and weights of 255-character labels, written
+# with \u escapes, come to about 4 MiB.
+OPTIONS_JSON_LIMIT_BYTES: Final = 4 * 2**20
 # Room for the boundaries, part headers and text fields around the files of a form.
 FORM_OVERHEAD_BYTES: Final = 2**20
 # A batch item written out as JSON (`{"reference_id": "...", "candidate_id": "..."}`,
@@ -41,8 +44,16 @@ def body_limit_bytes(*, path: str, content_type: str, settings: Settings) -> int
     if files is not None and content_type.startswith("multipart/"):
         return settings.upload_limit_bytes * files + FORM_OVERHEAD_BYTES
     if path.rstrip("/") == "/v1/batches":
-        return JSON_LIMIT_BYTES + settings.batch_max_items * _BATCH_ITEM_BYTES
+        return OPTIONS_JSON_LIMIT_BYTES + settings.batch_max_items * _BATCH_ITEM_BYTES
+    if path.rstrip("/") == "/v1/comparisons":
+        return OPTIONS_JSON_LIMIT_BYTES
     return JSON_LIMIT_BYTES
 
 
-__all__ = ["FORM_OVERHEAD_BYTES", "JSON_LIMIT_BYTES", "BodyTooLarge", "body_limit_bytes"]
+__all__ = [
+    "FORM_OVERHEAD_BYTES",
+    "JSON_LIMIT_BYTES",
+    "OPTIONS_JSON_LIMIT_BYTES",
+    "BodyTooLarge",
+    "body_limit_bytes",
+]

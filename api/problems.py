@@ -26,7 +26,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
 
 from api.forms import FieldTooLarge, MalformedForm, NotMultipart
 from api.limits import BodyTooLarge
@@ -249,13 +248,15 @@ def problem_of(exc: Exception) -> Problem:
 
 
 def _allowed_methods(request: Request) -> str:
-    """Every method some route takes at this path (Starlette names only the first route's)."""
-    methods: set[str] = set()
-    for route in request.app.router.routes:
-        match, _ = route.matches({**request.scope, "method": "GET"})
-        route_methods = getattr(route, "methods", None)
-        if match is not Match.NONE and route_methods:
-            methods |= set(route_methods)
+    """Every method the description gives this path (Starlette names only one route's).
+
+    The router leaves the route it matched by path in the scope, a 405 too.
+    """
+    template = getattr(request.scope.get("route"), "path", None)
+    described = request.app.openapi().get("paths", {}).get(template, {})
+    methods = {method.upper() for method in described}
+    if "GET" in methods:
+        methods.add("HEAD")
     return ", ".join(sorted(methods))
 
 

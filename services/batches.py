@@ -242,6 +242,9 @@ def create_compare_batch_of_selection(
     """
     c = _COMPARISONS.c
     query = _selected(select(c.reference_id, c.candidate_id), tenant_id, selection)
+    # A comparison whose recording was deleted keeps its numbers, but no new
+    # comparison can be made of its pair: it is not part of the selection.
+    query = query.where(c.reference_id.is_not(None), c.candidate_id.is_not(None))
     found = session.execute(query.order_by(c.created_at, c.id).limit(max_items + 1)).all()
     if len(found) > max_items:
         raise BatchTooLarge(_count(session, query), max_items, "the selection")

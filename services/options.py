@@ -142,7 +142,25 @@ class WindowsOptions(_Options):
     candidate: WindowOptions = WindowOptions()
 
 
+# _one_time_alignment below, for JSON Schema: not a cycle mode together with a
+# lag or DTW alignment.
+_ONE_TIME_ALIGNMENT: dict[str, Any] = {
+    "not": {
+        "required": ["cycles", "time"],
+        "properties": {
+            "cycles": {
+                "required": ["mode"],
+                "properties": {"mode": {"enum": ["auto", "events", "marker", "whole"]}},
+            },
+            "time": {"required": ["mode"], "properties": {"mode": {"enum": ["lag", "dtw"]}}},
+        },
+    }
+}
+
+
 class ComparisonOptionsV2(_Options):
+    model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra=_ONE_TIME_ALIGNMENT)
+
     schema_version: Literal[2] = 2
     preprocess: PreprocessOptions = PreprocessOptions()
     markers: MarkerOptions = MarkerOptions()

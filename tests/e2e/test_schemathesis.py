@@ -26,6 +26,7 @@ from sqlalchemy import create_engine, text
 
 from services.settings import to_sqlalchemy_url
 from tests.e2e.client import make_key
+from tests.e2e.conftest import SAMPLE
 from tests.e2e.stack import REPO, Stack
 
 pytestmark = pytest.mark.timeout(400)
@@ -87,6 +88,7 @@ def test_schemathesis_finds_no_failure_with_every_check(
     stack: Stack, corpus: Path, tmp_path: Path
 ) -> None:
     key = make_key(stack.database_url, FUZZ_TENANT)
+    sample = corpus / SAMPLE
     spec = httpx.get(f"{stack.url}/openapi.json", timeout=30).json()
     spec_file = tmp_path / "openapi.json"
     spec_file.write_text(json.dumps(without_outbound_urls(spec)))
@@ -119,7 +121,12 @@ def test_schemathesis_finds_no_failure_with_every_check(
     environment = {
         **os.environ,
         "SCHEMATHESIS_HOOKS": "tests.e2e.schemathesis_hooks",
-        "C3DSIM_FUZZ_C3D": str(corpus / "kineticstoolkit/data/c3d_test_suite/Sample01/Eb015pi.c3d"),
+        "C3DSIM_FUZZ_C3D": str(sample / "Eb015pi.c3d"),
+        "C3DSIM_FUZZ_FILES": os.pathsep.join(
+            str(sample / n) for n in ("Eb015pi.c3d", "Eb015vr.c3d")
+        ),
+        "C3DSIM_FUZZ_URL": stack.url,
+        "C3DSIM_FUZZ_KEY": key,
         "PYTHONPATH": str(REPO),
     }
     done = subprocess.run(
