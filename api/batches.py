@@ -95,11 +95,8 @@ class BatchCreate(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={
-            "oneOf": [
-                _given("pairs"),
-                _given("selection"),
-                {**_given("reparse"), "not": _given("options")},
-            ],
+            "oneOf": [_given("pairs"), _given("selection"), _given("reparse")],
+            "not": {"allOf": [_given("reparse"), _given("options")]},
             "examples": [
                 {"selection": {"older_than_current": True}},
                 {"reparse": {"outdated": True, "recompute": True}},
