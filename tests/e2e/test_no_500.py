@@ -91,7 +91,7 @@ def test_a_nul_in_the_options_is_a_422_naming_the_field(
         ({"reparse": {"subject": "a\x00b"}}, "reparse.subject"),
         ({"reparse": {"reader_version_not": "\x00"}}, "reparse.reader_version_not"),
         ({"pairs": [{"reference_id": str(uuid.uuid4()), "candidate_id": str(uuid.uuid4())}],
-          "options": {"cycles": {"marker": "\x00"}}}, "pairs"),
+          "options": {"cycles": {"marker": "\x00"}}}, "options.cycles.marker"),
     ],
 )  # fmt: skip
 def test_a_nul_in_a_batch_is_a_422_naming_the_field(
