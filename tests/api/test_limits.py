@@ -68,5 +68,6 @@ def test_unknown_keys_past_the_limit_get_429_without_a_database_lookup(
     assert len(lookups) == codes.count(401), (codes, len(lookups))
     # Another address is not affected, nor is health (it needs no key).
     elsewhere = TestClient(client.app, client=("192.0.2.7", 50000))
-    assert elsewhere.get("/v1/recordings", headers=bearer(make_key(database_url))).status_code == 200
+    fresh = bearer(make_key(database_url))
+    assert elsewhere.get("/v1/recordings", headers=fresh).status_code == 200
     assert client.get("/healthz").status_code == 200
