@@ -1,12 +1,17 @@
 """Who is asking: the tenant behind the request's API key, and its request budget.
 
 ``Authorization: Bearer <key>``. A missing, unknown or revoked key answers
-401 with ``WWW-Authenticate: Bearer`` (RFC 6750). A key is looked up once (a
+401 with ``WWW-Authenticate: Bearer`` (RFC 6750); a key sent without the
+``Bearer `` scheme is told so (``bearer_scheme_missing``). The gate
+(``api.gate``) authenticates from the headers, before the body is read, and
+``require_tenant`` reads what it found. A key is looked up once (a
 unique index) and a valid one is then remembered for ``KEY_CACHE_S`` by this
 process, keyed by its hash: a client polling a comparison every few
 milliseconds does not double the database's work, and a revoked key stops
 working within those seconds. Unknown keys are never remembered, so a new key
-works at once.
+works at once; they are counted per client address instead
+(``UnknownKeyLimiter``), and an address past ``unknown_key_limit_per_minute``
+is answered 429 without a lookup.
 
 With ``rate_limit_per_minute`` set, each key gets that many requests per
 minute (a fixed window counted in Redis); one more answers 429 with
