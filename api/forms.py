@@ -21,6 +21,8 @@ from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
+from api.limits import BodyTooLarge
+
 MAX_FIELD_BYTES: Final = 64 * 1024
 MAX_PARTS: Final = 32
 _MAX_PART_HEADERS: Final = 16
@@ -214,7 +216,9 @@ async def _discard(stream: AsyncIterator[bytes], limit: int) -> None:
             seen += len(chunk)
             if seen > limit:
                 return
-    except ClientDisconnect:
+    except (ClientDisconnect, BodyTooLarge):
+        # Draining stops at the gate's limit too; the error being answered
+        # is the one that made us drain, not this one.
         return
 
 
