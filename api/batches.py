@@ -15,6 +15,8 @@ from starlette.background import BackgroundTask
 
 from api.deps import AppServices, ServicesDep, SessionDep, TenantDep
 from api.idempotency import IdempotencyDep
+from api.openapi import OptionsJSON
+from api.params import Cursor
 from api.problems import MEDIA_TYPE, Problem
 from broker.queue import publish_batch_items
 from services.batches import (
@@ -34,6 +36,7 @@ from services.batches import (
     list_batches,
 )
 from services.db.models_batches import BatchRow
+from services.text import StoredStr
 
 log = logging.getLogger("c3dsim.api.batches")
 
@@ -57,10 +60,10 @@ class SelectionIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    subject: str | None = Field(default=None, max_length=200, description="either side's")
-    session: str | None = Field(default=None, max_length=200, description="either side's")
+    subject: StoredStr | None = Field(default=None, max_length=200, description="either side's")
+    session: StoredStr | None = Field(default=None, max_length=200, description="either side's")
     status: Literal["succeeded", "failed"] | None = None
-    algorithm_version_not: str | None = Field(default=None, max_length=200)
+    algorithm_version_not: StoredStr | None = Field(default=None, max_length=200)
     older_than_current: bool = Field(
         default=False, description="the current result is not the current algorithm's"
     )
@@ -71,9 +74,9 @@ class ReparseIn(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    subject: str | None = Field(default=None, max_length=200)
-    session: str | None = Field(default=None, max_length=200)
-    reader_version_not: str | None = Field(default=None, max_length=200)
+    subject: StoredStr | None = Field(default=None, max_length=200)
+    session: StoredStr | None = Field(default=None, max_length=200)
+    reader_version_not: StoredStr | None = Field(default=None, max_length=200)
     outdated: bool = Field(default=False, description="parsed by another version of its reader")
     recompute: bool = Field(
         default=False,
@@ -81,11 +84,28 @@ class ReparseIn(BaseModel):
     )
 
 
-class BatchCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+def _given(name: str) -> dict[str, Any]:
+    return {"required": [name], "properties": {name: {"not": {"type": "null"}}}}
 
-    pairs: list[Pair] | None = Field(default=None, max_length=_HARD_MAX_PAIRS)
-    options: dict[str, Any] | None = Field(
+
+class BatchCreate(BaseModel):
+    # The rules of _one_kind, stated for JSON Schema: exactly one kind, and no
+    # options with reparse. No `pairs` example: pairs must name the tenant's
+    # recordings, and a made-up id is refused (422, naming the pair).
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "oneOf": [_given("pairs"), _given("selection"), _given("reparse")],
+            "not": {"allOf": [_given("reparse"), _given("options")]},
+            "examples": [
+                {"selection": {"older_than_current": True}},
+                {"reparse": {"outdated": True, "recompute": True}},
+            ],
+        },
+    )
+
+    pairs: list[Pair] | None = Field(default=None, min_length=1, max_length=_HARD_MAX_PAIRS)
+    options: OptionsJSON | None = Field(
         default=None,
         description="with `pairs`: the options of every comparison; with `selection`: new "
         "comparisons of the selected ones' pairs with these options (without: the selected "
@@ -96,7 +116,9 @@ class BatchCreate(BaseModel):
 
     @model_validator(mode="after")
     def _one_kind(self) -> BatchCreate:
-        given = [name for name in ("pairs", "selection", "reparse") if getattr(self, name)]
+        given = [
+            name for name in ("pairs", "selection", "reparse") if getattr(self, name) is not None
+        ]
         if len(given) != 1:
             raise ValueError("give exactly one of pairs, selection, reparse")
         if self.options is not None and self.reparse is not None:
@@ -265,7 +287,7 @@ def get(batch_id: uuid.UUID, session: SessionDep, tenant_id: TenantDep) -> Batch
 def list_(
     session: SessionDep,
     tenant_id: TenantDep,
-    cursor: str | None = None,
+    cursor: Cursor = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> BatchPage:
     page = list_batches(session=session, tenant_id=tenant_id, cursor=cursor, limit=limit)

@@ -16,6 +16,7 @@ from pydantic import AnyHttpUrl, BaseModel, ConfigDict, Field
 from api.deps import SessionDep, SettingsDep, TenantDep
 from api.problems import MEDIA_TYPE
 from services.db.models_webhooks import WebhookAttemptRow, WebhookDeliveryRow, WebhookEndpointRow
+from services.text import StoredStr
 from services.webhooks import (
     AllowList,
     callback_secret,
@@ -37,7 +38,7 @@ class WebhookCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     url: AnyHttpUrl = Field(max_length=2048)
-    event_types: list[str] = Field(
+    event_types: list[StoredStr] = Field(
         min_length=1, description=f"any of {', '.join(EVENT_TYPES)}", examples=[list(EVENT_TYPES)]
     )
 
