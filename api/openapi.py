@@ -31,12 +31,14 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, GetJsonSchemaHandler, TypeAdapter
+from pydantic import BaseModel, GetJsonSchemaHandler, TypeAdapter
 from pydantic.json_schema import JsonSchemaValue
 from pydantic_core import CoreSchema
 
 from api.problems import CODES, MEDIA_TYPE, ProblemDocument
 from services.options import ComparisonOptionsV1, ComparisonOptionsV2
+from services.results.legacy import ComparisonResultV1
+from services.results.model import ComparisonResult
 from services.settings import Settings
 
 STATIC_URL: Final = "/docs/assets"
@@ -55,28 +57,10 @@ class DocumentedAs:
         return handler(self._adapter.core_schema)
 
 
-class ResultIndicators(BaseModel):
-    pearson: float | None = Field(description="pooled r, dimensionless")
-    mse: float | None = Field(description="mean squared error, mm²")
-    rmse: float | None = Field(description="root mean squared error, mm")
-
-
-class ResultDocument(BaseModel):
-    """A comparison's result, as ``c3dsim compare --json`` prints it (the core keys)."""
-
-    model_config = ConfigDict(extra="allow", title="ComparisonResult")
-
-    schema_version: int
-    indicators: ResultIndicators
-    frames_compared: int = Field(ge=0)
-    markers_compared: int = Field(ge=0)
-    coverage: float = Field(ge=0, le=1, description="counted samples / (n x matched markers)")
-    warnings: list[str]
-
-
-# The one declaration of the result's shape in the description. Issue 10 types
-# the result itself: point this at that model and every route follows.
-RESULT_MODEL: Final[type[BaseModel]] = ResultDocument
+# The one declaration of the result's shape in the description: the typed result
+# this version writes (schema 2) or, for comparisons computed before it, the shape
+# they were stored in (schema 1, served as stored).
+RESULT_MODEL: Final = ComparisonResult | ComparisonResultV1
 
 # Schema 2 first: what a client should send. Schema 1 (the paper, exactly) is still read.
 OptionsJSON = Annotated[dict[str, Any], DocumentedAs(ComparisonOptionsV2 | ComparisonOptionsV1)]

@@ -33,6 +33,16 @@ _PROSE: tuple[tuple[tuple[str, ...], Reason], ...] = (
 )
 
 
+class IndicatorsV1(BaseModel):
+    """Schema 1's indicators: the paper's three always, the fuller ones (c3dsim-2) beside them."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    pearson: float | None = Field(description="pooled r, dimensionless")
+    mse: float | None = Field(description="mean squared error, mm²")
+    rmse: float | None = Field(description="root mean squared error, mm")
+
+
 class ComparisonResultV1(BaseModel):
     """Schema 1 as it was stored and is still served (for OpenAPI: the older shape).
 
@@ -46,11 +56,11 @@ class ComparisonResultV1(BaseModel):
 
     schema_version: Literal[1]
     algorithm_version: str = Field(default="paper-1", description="paper-1 or c3dsim-2")
-    indicators: dict[str, Any]
+    indicators: IndicatorsV1
     frames_compared: int
     markers_compared: int
     coverage: float
-    per_axis: dict[str, dict[str, Any]] = Field(description="{x: {...}, y: {...}, z: {...}}")
+    per_axis: dict[str, IndicatorsV1] = Field(description="{x: {...}, y: {...}, z: {...}}")
     per_marker: list[dict[str, Any]] = Field(
         description="each with per_axis {x: {...}, y, z} and undefined reasons in prose"
     )

@@ -311,10 +311,46 @@ class Cycle(_Model):
     duration_s: float
 
 
+# CycleDetail's fields are one method's each: a null one is left out of the JSON, so
+# the stored result carries the fields of the method that ran, not every method's nulls.
+def _unset(value: object) -> bool:
+    return value is None
+
+
+def _optional(description: str | None = None) -> Any:
+    return Field(default=None, exclude_if=_unset, description=description)
+
+
+class CycleDetail(_Model):
+    """How the cycles were found: the fields of the method that found them (others null)."""
+
+    # events
+    label: str | None = _optional("the event label used")
+    context: str | None = _optional("the events' side (Left, Right, ...)")
+    events: int | None = _optional()
+    events_outside_recording: int | None = _optional()
+    median_period_s: float | None = _optional()
+    # marker (and the rowing strokes)
+    marker: str | None = _optional("the marker whose path gave the cycles")
+    marker_chosen: str | None = _optional("given, automatic or rowing")
+    axis: list[float] | None = _optional("unit vector, lab axes")
+    axis_mode: str | None = _optional()
+    catch_side: str | None = _optional()
+    period_frames: float | None = _optional("the period found, in frames (fractional)")
+    period_s: float | None = _optional()
+    periodicity: float | None = _optional()
+    cutoff_hz: float | None = _optional()
+    distance_frames: int | None = _optional()
+    prominence_mm: float | None = _optional()
+    boundaries: int | None = _optional()
+    # whole: why no cycles were found
+    why: str | None = _optional()
+
+
 class CycleDetection(_Model):
     count: int
     source: str = Field(description="events, marker or whole")
-    detail: dict[str, Any] = Field(default_factory=dict)
+    detail: CycleDetail = CycleDetail()
     cycles: list[Cycle]
 
 
