@@ -28,6 +28,7 @@ from api.deps import AppServices
 from api.middleware import RequestContextMiddleware
 from api.sandboxes import SandboxPool
 from broker.queue import make_celery
+from services.db.async_pool import AsyncReadPool
 from services.db.session import make_engine, make_session_factory
 from services.settings import Settings, get_settings
 from services.storage import make_blob_store
@@ -39,6 +40,8 @@ _SANDBOXES = 2
 # Health checks must answer quickly, also when a server is gone.
 _REDIS_TIMEOUT_S = 1.0
 _DB_CONNECT_TIMEOUT_S = 2
+# Connections for the polls the event loop reads itself (one query each).
+_ASYNC_READS = 4
 
 
 def _version() -> str:
@@ -76,6 +79,9 @@ def _open_services(settings: Settings) -> AppServices:
             socket_timeout=_REDIS_TIMEOUT_S,
         ),
         completions=Completions(settings.redis_url),
+        reads=AsyncReadPool(
+            settings.database_url, size=_ASYNC_READS, connect_timeout_s=_DB_CONNECT_TIMEOUT_S
+        ),
     )
 
 
@@ -92,6 +98,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await services.completions.stop()
+            await services.reads.close()
             services.sandboxes.close()
             services.celery.close()
             await services.redis.aclose()

@@ -8,12 +8,12 @@ import logging
 import time
 import uuid
 from datetime import datetime
-from typing import Annotated, Any, Final, Literal
+from typing import Annotated, Any, Final
 
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import AnyHttpUrl, BaseModel, ConfigDict, Field, ValidationError
 from starlette.requests import ClientDisconnect
 
@@ -23,13 +23,15 @@ from api.forms import MalformedForm
 from api.idempotency import IdempotencyDep
 from api.problems import MEDIA_TYPE, Problem, field_error
 from api.recordings import store_received
+from api.stored_json import FastJSONResponse, with_stored
 from api.uploads import ReceivedForm, receive_form
-from broker.queue import publish_comparison
+from broker.queue import publish_comparison_now
+from services.comparison_lifecycle import FINAL, ComparisonStatus
 from services.comparisons import (
-    create_comparison,
-    get_comparison,
-    get_current_result,
+    StoredComparison,
+    create_comparison_now,
     list_comparisons,
+    read_stored_comparison,
 )
 from services.db.models import ComparisonRow
 from services.errors import ComparisonNotFound
@@ -46,8 +48,6 @@ TEXT_FIELDS: Final = frozenset({"options", "callback_url"})
 _JSON_LIMIT_BYTES: Final = 64 * 1024
 _PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
 
-Status = Literal["queued", "running", "succeeded", "failed"]
-FINAL: Final = frozenset({"succeeded", "failed"})
 MAX_WAIT_S: Final = 30.0
 
 
@@ -78,7 +78,7 @@ class ComparisonFailure(BaseModel):
 
 class ComparisonSummary(BaseModel):
     id: uuid.UUID
-    status: Status
+    status: ComparisonStatus
     reference_id: uuid.UUID | None = Field(description="null once the recording is deleted")
     candidate_id: uuid.UUID | None = Field(description="null once the recording is deleted")
     reference_deleted: bool
@@ -94,8 +94,12 @@ class ComparisonSummary(BaseModel):
 
     @classmethod
     def fields_of(cls, row: ComparisonRow) -> dict[str, Any]:
-        succeeded = row.status == "succeeded"
-        failed = row.status == "failed"
+        """The summary as plain JSON-ready values (what ``of`` validates, what a poll sends).
+
+        ``row`` is a ``ComparisonRow`` or a row of the comparisons table's columns.
+        """
+        succeeded = row.status == ComparisonStatus.SUCCEEDED
+        failed = row.status == ComparisonStatus.FAILED
         return {
             "id": row.id,
             "status": row.status,
@@ -110,19 +114,20 @@ class ComparisonSummary(BaseModel):
             "started_at": row.started_at,
             "finished_at": row.finished_at,
             "algorithm_version": row.algorithm_version,
-            "indicators": Indicators(
-                pearson=row.pearson,
-                mse=row.mse,
-                rmse=row.rmse,
-                coverage=row.coverage,
-                frames_compared=row.frames_compared,
-                markers_compared=row.markers_compared,
-            )
+            "indicators": {
+                "pearson": row.pearson,
+                "mse": row.mse,
+                "rmse": row.rmse,
+                "coverage": row.coverage,
+                "frames_compared": row.frames_compared,
+                "markers_compared": row.markers_compared,
+            }
             if succeeded
             else None,
-            "error": ComparisonFailure(
-                code=row.error_code or "internal_error", message=row.error_message or ""
-            )
+            "error": {
+                "code": row.error_code or "internal_error",
+                "message": row.error_message or "",
+            }
             if failed
             else None,
         }
@@ -134,7 +139,9 @@ class ComparisonSummary(BaseModel):
 
 class ComparisonOut(ComparisonSummary):
     result: dict[str, Any] | None = Field(
-        description="the comparison's result (as `c3dsim compare --json`) once succeeded"
+        description="the comparison's result (as `c3dsim compare --json`) once succeeded, "
+        "as it was stored: a result computed by an earlier version keeps its own "
+        "`schema_version`"
     )
 
 
@@ -165,7 +172,7 @@ _CREATE_BODY: Final = {
 }
 
 
-def _create_and_publish(
+async def _create_and_publish(
     services: AppServices,
     tenant_id: uuid.UUID,
     reference_id: uuid.UUID,
@@ -174,25 +181,31 @@ def _create_and_publish(
     callback_url: str | None,
 ) -> ComparisonRow:
     if callback_url is not None:
-        # The SSRF guard, as for /v1/webhooks (and again before every send).
+        # The SSRF guard, as for /v1/webhooks (and again before every send);
+        # in a thread: it resolves the host name.
         try:
-            check_url(callback_url, allow=AllowList.parse(services.settings.webhook_allow_hosts))
+            await run_in_threadpool(
+                check_url,
+                callback_url,
+                allow=AllowList.parse(services.settings.webhook_allow_hosts),
+            )
         except UnsafeURL as exc:
             raise field_error("callback_url", exc.message, code=exc.code) from None
-    with services.session_factory() as session:
-        row = create_comparison(
-            session=session,
+    # From the event loop, in autocommit: committed when it returns.
+    async with services.reads.connection() as connection:
+        row = await create_comparison_now(
+            connection=connection,
             tenant_id=tenant_id,
             reference_id=reference_id,
             candidate_id=candidate_id,
             options=options,
             callback_url=callback_url,
         )
-        session.commit()
     # Only now: a worker must find the row the message names. If Redis is
-    # down the comparison still exists, queued; the row is what counts.
+    # down the comparison still exists, queued; the row is what counts (the
+    # sweeper publishes it again).
     try:
-        publish_comparison(services.celery, row.id)
+        await publish_comparison_now(services.redis, row.id)
     except Exception:
         log.exception("could not queue a comparison", extra={"comparison_id": str(row.id)})
     return row
@@ -286,34 +299,31 @@ async def create(
     if replay is not None:
         return replay
     try:
-        row = await run_in_threadpool(
-            _create_and_publish,
-            services, tenant_id, reference_id, candidate_id, options, callback_url,
-        )  # fmt: skip
+        row = await _create_and_publish(
+            services, tenant_id, reference_id, candidate_id, options, callback_url
+        )
     except Exception:
         await idempotency.abandon()
         raise
     return await idempotency.finish(
-        JSONResponse(
-            ComparisonSummary.of(row).model_dump(mode="json"),
+        FastJSONResponse(
+            ComparisonSummary.fields_of(row),
             status_code=202,
             headers={"Location": f"/v1/comparisons/{row.id}"},
         )
     )
 
 
-def _read(services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID) -> ComparisonOut:
-    with services.session_factory() as session:
-        row = get_comparison(session=session, tenant_id=tenant_id, comparison_id=comparison_id)
-        if row is None:
-            raise ComparisonNotFound(comparison_id)
-        result = None
-        if row.status == "succeeded":
-            current = get_current_result(
-                session=session, tenant_id=tenant_id, comparison_id=comparison_id
-            )
-            result = None if current is None else current.result
-        return ComparisonOut(**ComparisonSummary.fields_of(row), result=result)
+async def _read(
+    services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID
+) -> StoredComparison:
+    async with services.reads.connection() as connection:
+        found = await read_stored_comparison(
+            connection=connection, tenant_id=tenant_id, comparison_id=comparison_id
+        )
+    if found is None:
+        raise ComparisonNotFound(comparison_id)
+    return found
 
 
 def requested_wait_s(prefer: str | None) -> float:
@@ -342,25 +352,28 @@ async def get(
     services: ServicesDep,
     tenant_id: TenantDep,
     prefer: Annotated[str | None, Header(description="e.g. `wait=10`")] = None,
-) -> JSONResponse:
+) -> Response:
     wait_s = requested_wait_s(prefer)
     if wait_s <= 0:
-        comparison = await run_in_threadpool(_read, services, tenant_id, comparison_id)
+        comparison = await _read(services, tenant_id, comparison_id)
     else:
         deadline = time.monotonic() + wait_s
         # Listening before the first read: a finish announced in between is not missed.
         async with services.completions.watch(str(comparison_id)) as finished:
-            comparison = await run_in_threadpool(_read, services, tenant_id, comparison_id)
-            while comparison.status not in FINAL:
+            comparison = await _read(services, tenant_id, comparison_id)
+            while comparison.row.status not in FINAL:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(finished.wait(), min(remaining, RECHECK_S))
                 finished.clear()
-                comparison = await run_in_threadpool(_read, services, tenant_id, comparison_id)
+                comparison = await _read(services, tenant_id, comparison_id)
     headers = {"Preference-Applied": f"wait={wait_s:g}"} if wait_s > 0 else None
-    return JSONResponse(comparison.model_dump(mode="json"), headers=headers)
+    # The result goes out as PostgreSQL stored it: spliced, not decoded and re-encoded.
+    envelope = ComparisonSummary.fields_of(comparison.row)
+    body = with_stored(envelope, "result", comparison.result_json)
+    return Response(body, media_type="application/json", headers=headers)
 
 
 @router.get(
@@ -377,7 +390,7 @@ def list_(
     tenant_id: TenantDep,
     recording_id: uuid.UUID | None = None,
     subject: StoredText | None = None,
-    status: Status | None = None,
+    status: ComparisonStatus | None = None,
     sort: str = "-created_at",
     cursor: str | None = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,

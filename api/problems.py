@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from http import HTTPStatus
 from typing import Any, Final
 
+import psycopg
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -146,7 +147,9 @@ def _problem_of(exc: Exception) -> Problem:
         return Problem(
             503, "blob_store_unavailable", "the object store cannot be reached; try again"
         )
-    if isinstance(exc, OperationalError | InterfaceError | PoolTimeout) or (
+    # psycopg's own errors come from the asyncio reads (services.db.async_pool).
+    unreachable = OperationalError | InterfaceError | PoolTimeout
+    if isinstance(exc, unreachable | psycopg.OperationalError | psycopg.InterfaceError) or (
         isinstance(exc, DBAPIError) and exc.connection_invalidated
     ):
         return Problem(503, "database_unavailable", "the database cannot be reached; try again")
@@ -197,6 +200,8 @@ _HANDLED: Final[tuple[type[Exception], ...]] = (
     InterfaceError,
     PoolTimeout,
     DBAPIError,
+    psycopg.OperationalError,
+    psycopg.InterfaceError,
     BlobStoreUnavailable,
 )
 

@@ -7,17 +7,19 @@ from datetime import datetime
 from typing import Any, Final
 
 from fastapi import APIRouter, Path
+from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
 from api.deps import SessionDep, TenantDep
 from api.problems import MEDIA_TYPE, Problem
-from services.comparison_results import get_result, list_results
-from services.db.models import ComparisonResultRow
+from api.stored_json import with_stored
+from services.comparison_results import get_stored_result, list_results
 from services.errors import ComparisonNotFound
 
 router = APIRouter(prefix="/v1/comparisons", tags=["comparisons"])
 
 _PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
+MEDIA_JSON: Final = "application/json"
 
 
 class PooledIndicators(BaseModel):
@@ -39,19 +41,20 @@ class ResultSummary(BaseModel):
     duration_ms: float
 
     @classmethod
-    def fields_of(cls, row: ComparisonResultRow, *, current: bool) -> dict[str, Any]:
+    def fields_of(cls, row: Any, *, current: bool) -> dict[str, Any]:
+        """JSON-ready values of a ``ComparisonResultRow`` (or a row of its columns)."""
         return {
             "algorithm_version": row.algorithm_version,
             "computed_at": row.computed_at,
             "current": current,
-            "indicators": PooledIndicators(
-                pearson=row.pearson,
-                mse=row.mse,
-                rmse=row.rmse,
-                coverage=row.coverage,
-                frames_compared=row.frames_compared,
-                markers_compared=row.markers_compared,
-            ),
+            "indicators": {
+                "pearson": row.pearson,
+                "mse": row.mse,
+                "rmse": row.rmse,
+                "coverage": row.coverage,
+                "frames_compared": row.frames_compared,
+                "markers_compared": row.markers_compared,
+            },
             "ezc3d_version": row.ezc3d_version,
             "numpy_version": row.numpy_version,
             "duration_ms": row.duration_ms,
@@ -59,7 +62,10 @@ class ResultSummary(BaseModel):
 
 
 class ResultOut(ResultSummary):
-    result: dict[str, Any] = Field(description="the full result, as `c3dsim compare --json`")
+    result: dict[str, Any] = Field(
+        description="the full result, as `c3dsim compare --json`, as it was stored: one of an "
+        "earlier algorithm version keeps its own `schema_version`"
+    )
 
 
 class ResultList(BaseModel):
@@ -94,19 +100,19 @@ def get(
     session: SessionDep,
     tenant_id: TenantDep,
     algorithm_version: str = Path(max_length=200, pattern="^[^\x00/]+$"),
-) -> ResultOut:
-    row = get_result(
+) -> Response:
+    stored = get_stored_result(
         session=session,
         tenant_id=tenant_id,
         comparison_id=comparison_id,
         algorithm_version=algorithm_version,
     )
-    if row is None:
+    if stored is None:
         raise Problem(
             404,
             "result_not_found",
             f"comparison {comparison_id} has no result of algorithm version {algorithm_version!r}",
         )
-    rows = list_results(session=session, tenant_id=tenant_id, comparison_id=comparison_id) or []
-    current = bool(rows) and rows[0].id == row.id
-    return ResultOut(**ResultSummary.fields_of(row, current=current), result=row.result)
+    envelope = ResultSummary.fields_of(stored.row, current=stored.current)
+    # As stored: a result of an earlier version keeps its own schema_version.
+    return Response(with_stored(envelope, "result", stored.result_json), media_type=MEDIA_JSON)

@@ -1,4 +1,4 @@
-"""Comparisons per second through the whole service, and the time from POST to succeeded.
+"""Comparisons per second through the whole service, what they cost, and the time to a result.
 
     python benchmarks/bench_service.py [--comparisons 500] [--clients 8] [--poll-ms 20]
 
@@ -6,24 +6,30 @@ Starts the real stack the end-to-end tests use (embedded PostgreSQL,
 redis-server, uvicorn, a Celery worker with 2 prefork children) in a temp
 directory, uploads a few synthetic 600-frame x 50-marker recordings (written
 as real C3D files), then pushes ``--comparisons`` comparisons of stored
-recordings through the API from ``--clients`` concurrent clients. Each client
-POSTs one comparison, polls it every ``--poll-ms`` until it has succeeded, then
-starts the next.
+recordings through the API from ``--clients`` concurrent clients, twice:
 
-Reports, in the same run:
+1. as the README recommends: each client POSTs one comparison, then one
+   ``GET`` with ``Prefer: wait=30`` answers once it has succeeded;
+2. polling: a ``GET`` every ``--poll-ms`` until it has succeeded.
 
-* baselines: ``compare()`` alone on one pair, and an empty HTTP round trip
-  (``GET /healthz``) from the same client;
-* comparisons per second (all comparisons / wall time from the first POST to
-  the last success);
-* p50 / p95 from POST to the client seeing ``succeeded`` (includes the polling
-  granularity) and, from the rows' timestamps, from the row's creation to the
-  worker's commit of the result (the service alone);
+The clients speak HTTP/1.1 over raw keep-alive sockets (one per client), so
+the benchmark's own cost stays small beside what it measures: it is printed
+("client", ms of CPU per comparison).
 
-and whether the targets (>= 50 comparisons/s, p50 <= 150 ms) were met.
-Everything (the client too) shares this machine's cores.
+Reports, for each variant: comparisons per second (all comparisons / wall
+time from the first POST to the last success); p50 / p95 from POST to the
+client seeing ``succeeded`` and, from the rows' timestamps, from the row's
+creation to the worker's commit of the result; the CPU each part of the
+service spent per comparison (API, worker with its children, PostgreSQL,
+Redis) and their sum; and the floor: ``analyse`` alone on one pair (what
+the worker computes, in process), with the ratio of the service's CPU to it.
+Whether the targets (>= 60 comparisons/s, p50 <= 120 ms with ``Prefer:
+wait``; client <= 2 ms per comparison) were met is printed last. Everything
+(the client too) shares this machine's cores.
 
-Not part of the test suite: it asserts nothing, it prints.
+Not part of the test suite: it asserts nothing, it prints. It runs against
+any checkout with the same layout (``tests/e2e/stack.py``): copy it there to
+measure an older commit in the same session.
 """
 
 from __future__ import annotations
@@ -35,25 +41,31 @@ import statistics
 import sys
 import tempfile
 import time
+import uuid
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
+import orjson
 
 # The stack helper lives with the end-to-end tests, which are not an installed package.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from services.analysis.pipeline import analyse
 from services.c3d import read_c3d
 from services.c3d.write import write_c3d
-from services.indicators import compare, warm_up
-from tests.e2e.client import bearer, make_key
+from services.indicators import warm_up
+from services.options import parse_options
+from tests.e2e.client import make_key
 from tests.e2e.stack import running_stack
 
 FRAMES, MARKERS, RATE_HZ = 600, 50, 100.0
-TARGET_PER_S = 50.0
-TARGET_P50_MS = 150.0
+TARGET_PER_S = 60.0
+TARGET_P50_MS = 120.0
+TARGET_CLIENT_MS = 2.0
+SERVICE = ("api", "worker", "postgres", "redis")
 
 
 def synthetic_positions(seed: int) -> np.ndarray:
@@ -138,56 +150,161 @@ def make_recordings(directory: Path, count: int) -> list[Path]:
     return paths
 
 
-def baseline_compare_ms(paths: list[Path], runs: int = 200) -> float:
+class HttpConnection:
+    """One keep-alive HTTP/1.1 connection: a request at a time, bodies by Content-Length.
+
+    Just what the benchmark sends and uvicorn answers (no chunked requests,
+    no redirects, no TLS); a chunked answer is read too, for safety.
+    """
+
+    def __init__(self, host: str, port: int, authorization: str) -> None:
+        self.host, self.port = host, port
+        self._fixed = f"Host: {host}:{port}\r\nAuthorization: {authorization}\r\n".encode()
+        self._reader: asyncio.StreamReader | None = None
+        self._writer: asyncio.StreamWriter | None = None
+
+    async def request(
+        self, method: str, path: str, body: bytes | None = None, extra: bytes = b""
+    ) -> tuple[int, dict[bytes, bytes], bytes]:
+        if self._writer is None:
+            self._reader, self._writer = await asyncio.open_connection(self.host, self.port)
+        assert self._reader is not None
+        head = f"{method} {path} HTTP/1.1\r\n".encode() + self._fixed + extra
+        if body is not None:
+            head += b"Content-Type: application/json\r\nContent-Length: %d\r\n" % len(body)
+        self._writer.write(head + b"\r\n" + (body or b""))
+        raw = await self._reader.readuntil(b"\r\n\r\n")
+        lines = raw.split(b"\r\n")
+        status = int(lines[0].split(b" ", 2)[1])
+        headers = {}
+        for line in lines[1:]:
+            if line:
+                name, _, value = line.partition(b":")
+                headers[name.strip().lower()] = value.strip()
+        if b"content-length" in headers:
+            content = await self._reader.readexactly(int(headers[b"content-length"]))
+        else:
+            content = await self._chunked()
+        return status, headers, content
+
+    async def _chunked(self) -> bytes:
+        assert self._reader is not None
+        parts = []
+        while True:
+            size = int((await self._reader.readuntil(b"\r\n")).split(b";")[0], 16)
+            parts.append(await self._reader.readexactly(size + 2))
+            if size == 0:
+                return b"".join(part[:-2] for part in parts)
+
+    async def json(self, method: str, path: str, payload: Any = None, extra: bytes = b"") -> Any:
+        body = None if payload is None else orjson.dumps(payload)
+        status, _, content = await self.request(method, path, body, extra)
+        if status >= 400:
+            raise RuntimeError(f"{method} {path} answered {status}: {content[:500]!r}")
+        return orjson.loads(content)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+
+
+@dataclass
+class Variant:
+    name: str
+    wall_s: float
+    seen_ms: list[float]
+    service_ms: list[float]
+    cpu_s: dict[str, float]
+
+
+def upload(url: str, key: str, paths: list[Path]) -> list[str]:
+    """Store the recordings (multipart, once: not measured) with the standard library."""
+    import http.client
+
+    host, port = url.removeprefix("http://").split(":")
+    ids = []
+    for path in paths:
+        boundary = uuid.uuid4().hex
+        body = (
+            (
+                f'--{boundary}\r\nContent-Disposition: form-data; name="file"; '
+                f'filename="{path.name}"\r\nContent-Type: application/octet-stream\r\n\r\n'
+            ).encode()
+            + path.read_bytes()
+            + f"\r\n--{boundary}--\r\n".encode()
+        )
+        connection = http.client.HTTPConnection(host, int(port), timeout=60)
+        connection.request(
+            "POST",
+            "/v1/recordings",
+            body,
+            {
+                "Authorization": f"Bearer {key}",
+                "Content-Type": f"multipart/form-data; boundary={boundary}",
+            },
+        )
+        response = connection.getresponse()
+        content = response.read()
+        if response.status >= 300:
+            raise RuntimeError(f"upload answered {response.status}: {content[:500]!r}")
+        ids.append(orjson.loads(content)["id"])
+        connection.close()
+    return ids
+
+
+def baseline_analyse_ms(paths: list[Path], runs: int = 200) -> float:
+    """``analyse`` alone with default options on one pair, in process (median ms of CPU).
+
+    CPU time, not wall time: what the service's CPU per comparison is set
+    against, and what a busy machine does not inflate.
+    """
     reference, candidate = read_c3d(paths[0]), read_c3d(paths[1])
     warm_up()
-    compare(reference, candidate)
+    options = parse_options(None)
+    analyse(reference, candidate, options)
     times = []
     for _ in range(runs):
-        began = time.perf_counter()
-        compare(reference, candidate).to_dict()
-        times.append((time.perf_counter() - began) * 1000.0)
+        began = time.process_time()
+        analyse(reference, candidate, options)
+        times.append((time.process_time() - began) * 1000.0)
     return statistics.median(times)
 
 
-async def baseline_round_trip_ms(client: httpx.AsyncClient, runs: int = 300) -> float:
+async def baseline_round_trip_ms(connection: HttpConnection, runs: int = 300) -> float:
     times = []
     for _ in range(runs):
         began = time.perf_counter()
-        response = await client.get("/healthz")
-        response.raise_for_status()
+        await connection.request("GET", "/healthz")
         times.append((time.perf_counter() - began) * 1000.0)
     return statistics.median(times[runs // 10 :])
 
 
 async def one_comparison(
-    client: httpx.AsyncClient, reference_id: str, candidate_id: str, poll_s: float
+    connection: HttpConnection, reference_id: str, candidate_id: str, poll_s: float
 ) -> tuple[float, float]:
     """(ms from POST to seeing succeeded, ms from the row's creation to its result)."""
     began = time.perf_counter()
-    response = await client.post(
-        "/v1/comparisons", json={"reference_id": reference_id, "candidate_id": candidate_id}
+    created = await connection.json(
+        "POST", "/v1/comparisons", {"reference_id": reference_id, "candidate_id": candidate_id}
     )
-    if response.status_code != 202:
-        raise RuntimeError(f"POST answered {response.status_code}: {response.text}")
-    location = response.headers["location"]
+    location = f"/v1/comparisons/{created['id']}"
     # poll_s == 0: one long-polling request (Prefer: wait) instead of a loop.
-    headers = {"Prefer": "wait=30"} if poll_s == 0 else None
+    extra = b"Prefer: wait=30\r\n" if poll_s == 0 else b""
     while True:
         if poll_s:
             await asyncio.sleep(poll_s)
-        body: dict[str, Any] = (await client.get(location, headers=headers)).json()
+        body = await connection.json("GET", location, extra=extra)
         if body["status"] == "succeeded":
             seen_ms = (time.perf_counter() - began) * 1000.0
-            created = datetime.fromisoformat(body["created_at"])
+            created_at = datetime.fromisoformat(body["created_at"])
             finished = datetime.fromisoformat(body["finished_at"])
-            return seen_ms, (finished - created).total_seconds() * 1000.0
+            return seen_ms, (finished - created_at).total_seconds() * 1000.0
         if body["status"] == "failed":
             raise RuntimeError(f"comparison failed: {body['error']}")
 
 
 async def push(
-    client: httpx.AsyncClient, pairs: list[tuple[str, str]], clients: int, poll_s: float
+    connections: list[HttpConnection], pairs: list[tuple[str, str]], poll_s: float
 ) -> tuple[float, list[float], list[float]]:
     queue: asyncio.Queue[tuple[str, str]] = asyncio.Queue()
     for pair in pairs:
@@ -195,76 +312,117 @@ async def push(
     seen: list[float] = []
     service: list[float] = []
 
-    async def run_client() -> None:
+    async def run_client(connection: HttpConnection) -> None:
         while not queue.empty():
             reference_id, candidate_id = queue.get_nowait()
-            seen_ms, service_ms = await one_comparison(client, reference_id, candidate_id, poll_s)
+            seen_ms, service_ms = await one_comparison(
+                connection, reference_id, candidate_id, poll_s
+            )
             seen.append(seen_ms)
             service.append(service_ms)
 
     began = time.perf_counter()
-    await asyncio.gather(*(run_client() for _ in range(clients)))
+    await asyncio.gather(*(run_client(connection) for connection in connections))
     return time.perf_counter() - began, seen, service
+
+
+async def measure(
+    name: str,
+    connections: list[HttpConnection],
+    workload: list[tuple[str, str]],
+    poll_s: float,
+    roots: dict[str, int],
+) -> Variant:
+    # Warm-up: connection pools, the workers' first tasks, prepared statements.
+    await push(connections, workload[: len(connections) * 4], poll_s)
+    before = cpu_seconds(roots)
+    wall_s, seen, service = await push(connections, workload, poll_s)
+    used = {part: t - before[part] for part, t in cpu_seconds(roots).items()}
+    return Variant(name, wall_s, seen, service, used)
 
 
 async def bench(args: argparse.Namespace, base: Path) -> None:
     paths = make_recordings(base, args.recordings)
-    compare_ms = baseline_compare_ms(paths)
+    analyse_ms = baseline_analyse_ms(paths)
     env = {"C3DSIM_LOG_LEVEL": args.log_level}
     with running_stack(base / "stack", worker_concurrency=args.workers, env=env) as stack:
-        limits = httpx.Limits(max_connections=args.clients * 2, max_keepalive_connections=64)
-        headers = bearer(make_key(stack.database_url, name="bench"))
-        async with httpx.AsyncClient(
-            base_url=stack.url, timeout=60.0, limits=limits, headers=headers
-        ) as client:
-            ids = []
-            for path in paths:
-                with open(path, "rb") as file:
-                    response = await client.post(
-                        "/v1/recordings", files={"file": (path.name, file.read())}
-                    )
-                response.raise_for_status()
-                ids.append(response.json()["id"])
+        key = make_key(stack.database_url, name="bench")
+        ids = upload(stack.url, key, paths)
+        host, port = stack.url.removeprefix("http://").split(":")
+        connections = [
+            HttpConnection(host, int(port), f"Bearer {key}") for _ in range(args.clients)
+        ]
+        try:
+            round_trip_ms = await baseline_round_trip_ms(connections[0])
             pairs = [(a, b) for a in ids for b in ids if a != b]
-            round_trip_ms = await baseline_round_trip_ms(client)
-            poll_s = args.poll_ms / 1000.0
-            # Warm-up: connection pools, the workers' first tasks.
-            await push(client, pairs[: args.clients * 2], args.clients, poll_s)
             workload = [pairs[i % len(pairs)] for i in range(args.comparisons)]
             roots = {"api": stack.api.pid, "worker": stack.worker.pid}
             roots |= servers_of(base / "stack", stack.redis_url)
-            before = cpu_seconds(roots)
-            wall_s, seen, service = await push(client, workload, args.clients, poll_s)
-            used = {name: t - before[name] for name, t in cpu_seconds(roots).items()}
+            variants = [await measure("Prefer: wait=30", connections, workload, 0.0, roots)]
+            if args.poll_ms:
+                variants.append(
+                    await measure(
+                        f"polling every {args.poll_ms:g} ms",
+                        connections,
+                        workload,
+                        args.poll_ms / 1000.0,
+                        roots,
+                    )
+                )
+        finally:
+            for connection in connections:
+                connection.close()
+    report(args, variants, analyse_ms, round_trip_ms)
 
-    rate = len(seen) / wall_s
-    p50, p95 = percentile(seen, 50), percentile(seen, 95)
+
+def report(
+    args: argparse.Namespace, variants: list[Variant], analyse_ms: float, round_trip_ms: float
+) -> None:
     print(
         f"stack        uvicorn (1 process), Celery prefork x{args.workers}, {os.cpu_count()} cores"
     )
-    print(f"workload     {len(seen)} comparisons of {FRAMES} frames x {MARKERS} markers, "
-          f"{args.clients} clients, " + (f"polling every {args.poll_ms:g} ms" if args.poll_ms
-          else "each waiting with Prefer: wait=30"))  # fmt: skip
-    print(f"baseline     compare() + to_dict(): {compare_ms:.2f} ms (median, in process)")
+    print(
+        f"workload     {args.comparisons} comparisons of {FRAMES} frames x {MARKERS} markers, "
+        f"{args.clients} clients (raw keep-alive HTTP/1.1), per variant"
+    )
+    print(f"floor        analyse() alone: {analyse_ms:.2f} ms of CPU (median, in process)")
     print(f"baseline     empty HTTP round trip (GET /healthz): {round_trip_ms:.2f} ms (median)")
-    print(f"throughput   {rate:.1f} comparisons/s ({wall_s:.2f} s wall)")
-    print(f"latency      POST -> seen succeeded: p50 {p50:.1f} ms, p95 {p95:.1f} ms")
+    for variant in variants:
+        n = len(variant.seen_ms)
+        rate = n / variant.wall_s
+        p50, p95 = percentile(variant.seen_ms, 50), percentile(variant.seen_ms, 95)
+        per = {part: t / n * 1000.0 for part, t in variant.cpu_s.items()}
+        service_ms = sum(per[part] for part in SERVICE if part in per)
+        print(f"-- {variant.name}")
+        print(f"throughput   {rate:.1f} comparisons/s ({variant.wall_s:.2f} s wall)")
+        print(f"latency      POST -> seen succeeded: p50 {p50:.1f} ms, p95 {p95:.1f} ms")
+        print(
+            f"             row created -> result committed: "
+            f"p50 {percentile(variant.service_ms, 50):.1f} ms, "
+            f"p95 {percentile(variant.service_ms, 95):.1f} ms"
+        )
+        parts = ", ".join(f"{part} {per[part]:.2f}" for part in SERVICE if part in per)
+        print(f"cpu          service {service_ms:.2f} ms per comparison ({parts})")
+        print(
+            f"             client {per['client']:.2f} ms per comparison; "
+            f"service / analyse() floor: x{service_ms / analyse_ms:.1f} CPU, "
+            f"p50 latency x{p50 / analyse_ms:.0f}"
+        )
+        others = per["machine"] - service_ms - per["client"]
+        print(
+            f"             the machine was {variant.cpu_s['machine'] / variant.wall_s * 100:.0f}% "
+            f"busy (of {os.cpu_count()}00%); processes outside this benchmark: "
+            f"{others * n / 1000.0 / variant.wall_s * 100:.0f}%"
+        )
+    first = variants[0]
+    n = len(first.seen_ms)
+    rate_ok = n / first.wall_s >= TARGET_PER_S
+    p50_ok = percentile(first.seen_ms, 50) <= TARGET_P50_MS
+    client_ok = first.cpu_s["client"] / n * 1000.0 <= TARGET_CLIENT_MS
     print(
-        f"             row created -> result committed: p50 {percentile(service, 50):.1f} ms, "
-        f"p95 {percentile(service, 95):.1f} ms"
-    )
-    per = ", ".join(f"{name} {t / len(seen) * 1000:.1f}" for name, t in used.items())
-    print(f"cpu          ms per comparison: {per}")
-    others = used["machine"] - sum(t for name, t in used.items() if name != "machine")
-    print(
-        f"             the machine was {used['machine'] / wall_s * 100:.0f}% busy "
-        f"(of {os.cpu_count()}00%); processes outside this benchmark: "
-        f"{others / wall_s * 100:.0f}%"
-    )
-    rate_ok, p50_ok = rate >= TARGET_PER_S, p50 <= TARGET_P50_MS
-    print(
-        f"targets      >= {TARGET_PER_S:g}/s: {'met' if rate_ok else 'NOT met'}; "
-        f"p50 <= {TARGET_P50_MS:g} ms: {'met' if p50_ok else 'NOT met'}"
+        f"targets      with Prefer: wait: >= {TARGET_PER_S:g}/s {'met' if rate_ok else 'NOT met'}; "
+        f"p50 <= {TARGET_P50_MS:g} ms {'met' if p50_ok else 'NOT met'}; "
+        f"client <= {TARGET_CLIENT_MS:g} ms {'met' if client_ok else 'NOT met'}"
     )
 
 
@@ -273,7 +431,7 @@ def main() -> None:
     parser.add_argument("--comparisons", type=int, default=500)
     parser.add_argument("--clients", type=int, default=8)
     parser.add_argument(
-        "--poll-ms", type=float, default=20.0, help="0: wait with Prefer: wait=30 instead"
+        "--poll-ms", type=float, default=20.0, help="the polling variant's interval; 0: skip it"
     )
     parser.add_argument("--workers", type=int, default=2, help="Celery prefork children")
     parser.add_argument("--recordings", type=int, default=6)

@@ -21,11 +21,16 @@ Why each setting (see Celery's task and Redis guides):
 
 from __future__ import annotations
 
+import base64
+import json
+import os
+import socket
 import uuid
 from collections.abc import Sequence
-from typing import Final
+from typing import Any, Final
 
 import redis
+import redis.asyncio
 from celery import Celery
 
 RUN_COMPARISON_TASK: Final = "c3dsim.run_comparison"
@@ -115,6 +120,69 @@ def publish_comparison(celery_app: Celery, comparison_id: uuid.UUID | str) -> No
     )
 
 
+# Celery's message protocol 2 in kombu's Redis envelope: what send_task LPUSHes
+# onto the queue's list (tests/broker checks the two stay alike).
+_EMBED: Final = {"callbacks": None, "errbacks": None, "chain": None, "chord": None}
+_ORIGIN: Final = f"{os.getpid()}@{socket.gethostname()}"
+
+
+def task_message(task: str, args: Sequence[str], queue: str) -> bytes:
+    """The bytes ``send_task(task, args, queue=queue)`` pushes onto Redis, built directly.
+
+    Celery's producer costs about a millisecond of CPU per message in the
+    API (kombu's connection pool, its retry wrapper, the message object);
+    these are the same bytes for a fraction of that.
+    """
+    task_id = str(uuid.uuid4())
+    body = json.dumps([list(args), {}, _EMBED]).encode()
+    message: dict[str, Any] = {
+        "body": base64.b64encode(body).decode(),
+        "content-encoding": "utf-8",
+        "content-type": "application/json",
+        "headers": {
+            "lang": "py",
+            "task": task,
+            "id": task_id,
+            "shadow": None,
+            "eta": None,
+            "expires": None,
+            "group": None,
+            "group_index": None,
+            "retries": 0,
+            "timelimit": [None, None],
+            "root_id": task_id,
+            "parent_id": None,
+            "argsrepr": repr(list(args)),
+            "kwargsrepr": "{}",
+            "origin": _ORIGIN,
+            "ignore_result": None,
+            "replaced_task_nesting": 0,
+            "stamped_headers": None,
+            "stamps": {},
+        },
+        "properties": {
+            "correlation_id": task_id,
+            "reply_to": "",
+            "delivery_mode": 2,
+            "delivery_info": {"exchange": "", "routing_key": queue},
+            "priority": 0,
+            "body_encoding": "base64",
+            "delivery_tag": str(uuid.uuid4()),
+        },
+    }
+    return json.dumps(message).encode()
+
+
+async def publish_comparison_now(client: redis.asyncio.Redis, comparison_id: uuid.UUID) -> None:
+    """``publish_comparison`` from an event loop: one LPUSH, no thread. After the commit.
+
+    The list is the queue's at priority 0 (kombu's key for it is the queue's
+    name). Raises what redis raises when Redis cannot be reached.
+    """
+    message = task_message(RUN_COMPARISON_TASK, [str(comparison_id)], INTERACTIVE_QUEUE)
+    await client.lpush(INTERACTIVE_QUEUE, message)
+
+
 def publish_batch_items(celery_app: Celery, item_ids: Sequence[uuid.UUID | str]) -> None:
     """Queue batch items on the batch queue, over one broker connection. After the commit.
 
@@ -150,4 +218,6 @@ __all__ = [
     "make_celery",
     "publish_batch_items",
     "publish_comparison",
+    "publish_comparison_now",
+    "task_message",
 ]

@@ -10,9 +10,10 @@ comparison and algorithm version (``services.results.curves``).
 from __future__ import annotations
 
 import uuid
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, cast
 
-from sqlalchemy import ColumnExpressionArgument, select
+from sqlalchemy import ColumnExpressionArgument, Table, Text, func, select
 from sqlalchemy.orm import Session
 
 from services.db.models import ComparisonResultRow, ComparisonRow
@@ -107,3 +108,44 @@ def read_curves(
         return Curves.from_bytes(blobs.read_bytes(curves_key(comparison_id, algorithm_version)))
     except BlobNotFound:
         return None
+
+
+@dataclass(frozen=True, slots=True)
+class StoredResult:
+    """One result's columns, its JSON text as stored (unparsed), and whether it is current."""
+
+    row: Any  # the comparison_results columns but ``result``, read by name
+    result_json: str
+    current: bool
+
+
+def get_stored_result(
+    *, session: Session, tenant_id: uuid.UUID, comparison_id: uuid.UUID, algorithm_version: str
+) -> StoredResult | None:
+    """``get_result`` with the result as PostgreSQL's text of the stored JSONB, in one query.
+
+    ``current``: no result of the comparison is newer (the order of ``list_results``).
+    """
+    this = ComparisonResultRow
+    other = cast(Table, this.__table__).alias("other").c
+    newer = (
+        select(func.count())
+        .where(
+            other.comparison_id == this.comparison_id,
+            (other.computed_at > this.computed_at)
+            | ((other.computed_at == this.computed_at) & (other.id > this.id)),
+        )
+        .scalar_subquery()
+    )
+    columns = [c for c in cast(Table, this.__table__).c if c.name != "result"]
+    query = (
+        select(*columns, ComparisonResultRow.result.cast(Text), newer == 0)
+        .join(ComparisonRow, ComparisonRow.id == ComparisonResultRow.comparison_id)
+        .where(
+            ComparisonRow.id == comparison_id,
+            ComparisonRow.tenant_id == tenant_id,
+            ComparisonResultRow.algorithm_version == algorithm_version,
+        )
+    )
+    found = session.execute(query).one_or_none()
+    return None if found is None else StoredResult(found, found[-2], bool(found[-1]))

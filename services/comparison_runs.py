@@ -7,7 +7,8 @@ any transaction, then writes the result in one transaction, keyed by
 rows. A comparison that already succeeded (or failed) is returned untouched.
 
 Speed matters here (a worker runs dozens per second), so the statements are
-Core, not ORM units of work: one round trip to claim, three or four to write.
+Core, not ORM units of work: one round trip to claim (autocommit), a handful
+to write.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Any, Final, cast
+from typing import Final, cast
 
 import numpy as np
 from sqlalchemy import (
@@ -31,9 +32,7 @@ from sqlalchemy import (
     delete,
     literal,
     literal_column,
-    select,
     text,
-    update,
 )
 from sqlalchemy import cast as sql_cast
 from sqlalchemy.dialects.postgresql import UUID
@@ -42,17 +41,12 @@ from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
 from services.analysis import pipeline
-from services.c3d.arrays import recording_from_npz
-from services.db.models import (
-    ComparisonMarkerRow,
-    ComparisonResultRow,
-    ComparisonRow,
-    RecordingRow,
-    utcnow,
-)
+from services.comparison_lifecycle import ComparisonStatus, transitions
+from services.db.models import ComparisonMarkerRow, ComparisonResultRow, utcnow
 from services.errors import ComparisonNotFound
 from services.indicators import NothingToCompare
 from services.options import parse_options
+from services.recording_cache import RecordingCache
 from services.results.curves import curves_key
 from services.results.model import ComparisonResult
 from services.storage.blobs import BlobStore
@@ -63,12 +57,11 @@ logger = logging.getLogger(__name__)
 # The analysis' own version (paper-1, c3dsim-2 and c3dsim-3 so far): see the pipeline.
 ALGORITHM_VERSION: Final = pipeline.ALGORITHM_VERSION
 INTERNAL_ERROR: Final = "internal_error"
-_CLAIMABLE: Final = ("queued", "running")  # running: a worker died mid-way; run it again
 
-_COMPARISONS = cast(Table, ComparisonRow.__table__)
 _RESULTS = cast(Table, ComparisonResultRow.__table__)
 _MARKERS = cast(Table, ComparisonMarkerRow.__table__)
-_RECORDINGS = cast(Table, RecordingRow.__table__)
+# What ``insert.excluded`` is, made once: building it per run cost more than the upsert.
+_EXCLUDED: Final = _RESULTS.alias("excluded")
 
 # The marker rows are the result's own per_marker entries, expanded in the
 # server from the JSONB just written: one statement whatever the marker count,
@@ -92,15 +85,8 @@ _INSERT_MARKERS: Final = text(
 
 @dataclass(frozen=True, slots=True)
 class RunOutcome:
-    status: str  # the comparison's final status: succeeded or failed
+    status: ComparisonStatus  # the comparison's final status: succeeded or failed
     deliveries: int = 0  # webhook deliveries this run enqueued (worth a prompt send)
-
-
-@dataclass(frozen=True, slots=True)
-class _Claim:
-    reference_arrays_key: str
-    candidate_arrays_key: str
-    options: dict[str, Any]
 
 
 def run_comparison(
@@ -109,28 +95,34 @@ def run_comparison(
     blobs: BlobStore,
     comparison_id: uuid.UUID,
     public_url: str | None = None,
+    single_statements: Callable[[], Session] | None = None,
+    recordings: RecordingCache | None = None,
 ) -> RunOutcome:
     """Run the comparison; the outcome holds its final status (``succeeded`` or ``failed``).
+
+    ``single_statements``, if given, makes autocommit sessions: the claim is one
+    statement, and then costs no BEGIN and COMMIT round trips. ``recordings``,
+    if given, keeps the arrays read for the next runs (a worker's, for its life).
 
     ``NothingToCompare`` ends as ``failed`` with its code and message. Any
     other exception ends as ``failed`` with code ``internal_error``, is logged
     with its traceback and raised again. Raises ``ComparisonNotFound`` for an
     unknown id.
     """
-    with session_factory() as session, session.begin():
-        claim = _claim(session, comparison_id)
+    # With autocommit, begin() and its commit send nothing: psycopg has no transaction open.
+    with (single_statements or session_factory)() as session, session.begin():
+        claim = transitions.claim(session, comparison_id)
         if claim is None:
-            status: str | None = session.scalar(
-                select(_COMPARISONS.c.status).where(_COMPARISONS.c.id == comparison_id)
-            )
+            status = transitions.status_of(session, comparison_id)
             if status is None:
                 raise ComparisonNotFound(comparison_id)
             return RunOutcome(status)
     try:
         started = time.perf_counter()
         # Parsed at upload; a comparison never runs the C3D reader.
-        reference = recording_from_npz(blobs.read_bytes(claim.reference_arrays_key))
-        candidate = recording_from_npz(blobs.read_bytes(claim.candidate_arrays_key))
+        load = (recordings or RecordingCache(budget_bytes=0)).load
+        reference = load(blobs, claim.reference_arrays_key)
+        candidate = load(blobs, claim.candidate_arrays_key)
         analysed = pipeline.analyse_with_curves(reference, candidate, parse_options(claim.options))
         duration_ms = (time.perf_counter() - started) * 1000.0
         _store_curves(blobs, comparison_id, analysed)
@@ -139,7 +131,7 @@ def run_comparison(
             deliveries = _write_result(session, comparison_id, result, duration_ms, public_url)
     except NothingToCompare as exc:
         return RunOutcome(
-            "failed",
+            ComparisonStatus.FAILED,
             _record_failure(session_factory, comparison_id, exc.code, exc.message, public_url),
         )
     except Exception as exc:
@@ -168,33 +160,13 @@ def run_comparison(
                 "could not record the failure", extra={"comparison_id": str(comparison_id)}
             )
         raise
-    return RunOutcome("succeeded", deliveries)
+    return RunOutcome(ComparisonStatus.SUCCEEDED, deliveries)
 
 
 def _database_unavailable(exc: Exception) -> bool:
     if isinstance(exc, OperationalError | InterfaceError):
         return True
     return isinstance(exc, DBAPIError) and exc.connection_invalidated
-
-
-def _claim(session: Session, comparison_id: uuid.UUID) -> _Claim | None:
-    """Mark the comparison running and return where its arrays are; None if not claimable."""
-    comparisons = _COMPARISONS
-    reference = _RECORDINGS.alias("reference")
-    candidate = _RECORDINGS.alias("candidate")
-    statement = (
-        update(comparisons)
-        .where(
-            comparisons.c.id == comparison_id,
-            comparisons.c.status.in_(_CLAIMABLE),
-            reference.c.id == comparisons.c.reference_id,
-            candidate.c.id == comparisons.c.candidate_id,
-        )
-        .values(status="running", started_at=utcnow(), attempts=comparisons.c.attempts + 1)
-        .returning(reference.c.arrays_key, candidate.c.arrays_key, comparisons.c.options)
-    )
-    row = session.execute(statement).one_or_none()
-    return None if row is None else _Claim(row[0], row[1], row[2])
 
 
 def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, analysed: pipeline.Analysis) -> None:
@@ -237,7 +209,7 @@ def _write_result(
     upsert = insert.on_conflict_do_update(
         index_elements=[_RESULTS.c.comparison_id, _RESULTS.c.algorithm_version],
         # EXCLUDED, not the values again: the result JSON is sent and parsed once.
-        set_={name: insert.excluded[name] for name in fields},
+        set_={name: _EXCLUDED.c[name] for name in fields},
     ).returning(
         _RESULTS.c.id,
         # PostgreSQL leaves xmax at 0 on a freshly inserted row version and sets
@@ -249,18 +221,21 @@ def _write_result(
     if not inserted:
         session.execute(delete(_MARKERS).where(_MARKERS.c.result_id == result_id))
     session.execute(_INSERT_MARKERS, {"result_id": result_id})
-    session.execute(
-        update(_COMPARISONS)
-        .where(_COMPARISONS.c.id == comparison_id)
-        .values(
-            status="succeeded",
-            finished_at=utcnow(),
-            algorithm_version=ALGORITHM_VERSION,
-            error_code=None,
-            error_message=None,
-            **pooled,
-        )
+    finished = transitions.succeed(
+        session,
+        comparison_id,
+        algorithm_version=ALGORITHM_VERSION,
+        pooled=transitions.Pooled(
+            pearson=result.indicators.pearson,
+            mse=result.indicators.mse,
+            rmse=result.indicators.rmse,
+            coverage=result.coverage,
+            frames_compared=result.frames_compared,
+            markers_compared=result.markers_compared,
+        ),
     )
+    if not finished.listened:
+        return 0
     # In the same transaction as the status: the event cannot be lost.
     return enqueue_comparison_deliveries(
         session=session, comparison_id=comparison_id, public_url=public_url
@@ -276,13 +251,8 @@ def _record_failure(
 ) -> int:
     """Mark the comparison failed; returns the webhook deliveries enqueued with it."""
     with session_factory() as session, session.begin():
-        changed = session.execute(
-            update(_COMPARISONS)
-            # Never undo a success a concurrent delivery of the same task recorded.
-            .where(_COMPARISONS.c.id == comparison_id, _COMPARISONS.c.status != "succeeded")
-            .values(status="failed", finished_at=utcnow(), error_code=code, error_message=message)
-        )
-        if not changed.rowcount:  # type: ignore[attr-defined]
+        finished = transitions.fail(session, comparison_id, code=code, message=message)
+        if finished is None or not finished.listened:
             return 0
         return enqueue_comparison_deliveries(
             session=session, comparison_id=comparison_id, public_url=public_url

@@ -7,27 +7,36 @@ is where the API and the worker find every operation on comparisons.
 from __future__ import annotations
 
 import uuid
-from typing import Any, Final
+from dataclasses import dataclass
+from typing import Any, Final, cast
 
-from sqlalchemy import or_, select
-from sqlalchemy.orm import Session
+from psycopg import AsyncConnection
+from psycopg.rows import namedtuple_row
+from psycopg.types.json import Jsonb
+from sqlalchemy import Table, func, insert, literal, or_, select
+from sqlalchemy.orm import Session, make_transient_to_detached
 
 from services.analysis.selection import unknown_labels
+from services.comparison_lifecycle import ComparisonStatus
 from services.comparison_results import get_result
 from services.comparison_runs import ALGORITHM_VERSION, INTERNAL_ERROR, run_comparison
-from services.db.models import ComparisonResultRow, ComparisonRow, ComparisonStatus, RecordingRow
+from services.db.models import ComparisonResultRow, ComparisonRow, RecordingRow, utcnow
 from services.errors import InvalidOptions, InvalidSort, RecordingNotFound
-from services.options import parse_options, validate_options
+from services.options import ComparisonOptionsV2, parse_options, validate_options
 from services.pagination import Page, SortKey, fetch_page
 
 __all__ = [
     "ALGORITHM_VERSION",
     "INTERNAL_ERROR",
     "SORTS",
+    "ComparisonStatus",
+    "StoredComparison",
     "create_comparison",
+    "create_comparison_now",
     "get_comparison",
     "get_current_result",
     "list_comparisons",
+    "read_stored_comparison",
     "run_comparison",
 ]
 
@@ -40,6 +49,22 @@ _SORTABLE: Final = {
     "coverage": ComparisonRow.coverage,
 }
 SORTS: Final = tuple(name for column in _SORTABLE for name in (column, f"-{column}"))
+
+_COMPARISONS = cast(Table, ComparisonRow.__table__)
+_RECORDINGS = cast(Table, RecordingRow.__table__)
+
+
+@dataclass(frozen=True, slots=True)
+class StoredComparison:
+    """A comparison's columns, and its current result as the JSON text PostgreSQL stores.
+
+    ``result_json`` is ``None`` unless the comparison succeeded. It is the
+    result as it was stored (its own ``schema_version``), never parsed here:
+    a poll sends it on as it is.
+    """
+
+    row: Any  # the comparisons table's columns, read by name like a ComparisonRow
+    result_json: str | None
 
 
 def create_comparison(
@@ -55,35 +80,153 @@ def create_comparison(
 
     Raises ``InvalidOptions`` (naming the bad fields) and ``RecordingNotFound``.
     """
+    validated, parsed, names_markers = _validated(options)
+    pair = {reference_id, candidate_id}
+    if names_markers:
+        _check_labels(parsed, _labels(session, tenant_id, pair), reference_id, candidate_id)
+    values = _queued(tenant_id, reference_id, candidate_id, validated, callback_url)
+    owned = (
+        select(func.count())
+        .select_from(_RECORDINGS)
+        .where(_RECORDINGS.c.tenant_id == tenant_id, _RECORDINGS.c.id.in_(pair))
+        .scalar_subquery()
+    )
+    columns = list(values)
+    statement = insert(_COMPARISONS).from_select(
+        columns,
+        select(*(literal(values[name], _COMPARISONS.c[name].type) for name in columns)).where(
+            owned == len(pair)
+        ),
+    )
+    session.flush()  # a Core statement does not autoflush: recordings added in this session
+    if session.execute(statement.returning(_COMPARISONS.c.id)).first() is None:
+        known = _labels(session, tenant_id, pair)
+        raise RecordingNotFound(next(r for r in (reference_id, candidate_id) if r not in known))
+    # The row as inserted, persistent in the session without loading it again.
+    row = _as_inserted(values)
+    make_transient_to_detached(row)
+    session.add(row)
+    return row
+
+
+# What create_comparison's INSERT ... SELECT sends, for an asyncio connection.
+_INSERT_IF_OWNED: Final = """
+INSERT INTO comparisons (id, tenant_id, reference_id, candidate_id, options,
+    options_schema_version, status, attempts, callback_url, created_at)
+SELECT %(id)s, %(tenant_id)s, %(reference_id)s, %(candidate_id)s, %(options)s,
+    %(options_schema_version)s, %(status)s, %(attempts)s, %(callback_url)s, %(created_at)s
+WHERE (SELECT count(*) FROM recordings WHERE tenant_id = %(tenant_id)s AND id = ANY(%(pair)s))
+    = %(owned)s
+RETURNING id
+"""
+_LABELS: Final = "SELECT id, markers FROM recordings WHERE tenant_id = %s AND id = ANY(%s)"
+
+
+async def create_comparison_now(
+    *,
+    connection: AsyncConnection[Any],
+    tenant_id: uuid.UUID,
+    reference_id: uuid.UUID,
+    candidate_id: uuid.UUID,
+    options: dict[str, Any] | None,
+    callback_url: str | None,
+) -> ComparisonRow:
+    """``create_comparison`` on an asyncio connection in autocommit: committed on return.
+
+    The same checks and the same row, one prepared statement (two if the
+    options name markers) sent from the event loop: what ``POST
+    /v1/comparisons`` runs, where a thread hand-off and the ORM's session
+    cost more than the statement.
+    """
+    validated, parsed, names_markers = _validated(options)
+    pair = [reference_id] if reference_id == candidate_id else [reference_id, candidate_id]
+    if names_markers:
+        found = await _labels_now(connection, tenant_id, pair)
+        _check_labels(parsed, found, reference_id, candidate_id)
+    values = _queued(tenant_id, reference_id, candidate_id, validated, callback_url)
+    params = {**values, "options": Jsonb(validated), "pair": pair, "owned": len(pair)}
+    async with connection.cursor() as cursor:
+        await cursor.execute(_INSERT_IF_OWNED, params, prepare=True)
+        inserted = await cursor.fetchone()
+    if inserted is None:
+        known = await _labels_now(connection, tenant_id, pair)
+        raise RecordingNotFound(next(r for r in pair if r not in known))
+    return _as_inserted(values)
+
+
+def _validated(options: dict[str, Any] | None) -> tuple[dict[str, Any], ComparisonOptionsV2, bool]:
+    """The options validated and parsed, and whether they name markers (raises InvalidOptions).
+
+    Options that name no marker need no labels (the check finds nothing to
+    check with none): then the recordings' existence is checked inside the
+    INSERT itself, one statement for the whole request.
+    """
     validated = validate_options(options)
-    found: dict[uuid.UUID, list[str]] = {
-        row.id: row.markers
-        for row in session.execute(
-            select(RecordingRow.id, RecordingRow.markers).where(
-                RecordingRow.tenant_id == tenant_id,
-                RecordingRow.id.in_({reference_id, candidate_id}),
-            )
-        )
-    }
+    parsed = parse_options(validated)
+    return validated, parsed, bool(unknown_labels(parsed, (), ()))
+
+
+def _check_labels(
+    parsed: ComparisonOptionsV2,
+    found: dict[uuid.UUID, list[str]],
+    reference_id: uuid.UUID,
+    candidate_id: uuid.UUID,
+) -> None:
     for recording_id in (reference_id, candidate_id):
         if recording_id not in found:
             raise RecordingNotFound(recording_id)
-    problems = unknown_labels(parse_options(validated), found[reference_id], found[candidate_id])
+    problems = unknown_labels(parsed, found[reference_id], found[candidate_id])
     if problems:
         raise InvalidOptions(problems)
-    row = ComparisonRow(
-        tenant_id=tenant_id,
-        reference_id=reference_id,
-        candidate_id=candidate_id,
-        options=validated,
-        options_schema_version=validated["schema_version"],
-        status="queued",
-        attempts=0,
-        callback_url=callback_url,
-    )
-    session.add(row)
-    session.flush()
-    return row
+
+
+def _queued(
+    tenant_id: uuid.UUID,
+    reference_id: uuid.UUID,
+    candidate_id: uuid.UUID,
+    validated: dict[str, Any],
+    callback_url: str | None,
+) -> dict[str, Any]:
+    return {
+        "id": uuid.uuid4(),
+        "tenant_id": tenant_id,
+        "reference_id": reference_id,
+        "candidate_id": candidate_id,
+        "options": validated,
+        "options_schema_version": validated["schema_version"],
+        "status": ComparisonStatus.QUEUED,
+        "attempts": 0,
+        "callback_url": callback_url,
+        "created_at": utcnow(),
+    }
+
+
+def _as_inserted(values: dict[str, Any]) -> ComparisonRow:
+    # Every column set (the rest None, as inserted): reading one never loads it.
+    unset = {column.key: None for column in _COMPARISONS.c if column.key not in values}
+    return ComparisonRow(**values, **unset)
+
+
+async def _labels_now(
+    connection: AsyncConnection[Any], tenant_id: uuid.UUID, recording_ids: list[uuid.UUID]
+) -> dict[uuid.UUID, list[str]]:
+    async with connection.cursor() as cursor:
+        await cursor.execute(_LABELS, (tenant_id, recording_ids))
+        return {recording_id: markers for recording_id, markers in await cursor.fetchall()}
+
+
+def _labels(
+    session: Session, tenant_id: uuid.UUID, recording_ids: set[uuid.UUID]
+) -> dict[uuid.UUID, list[str]]:
+    """Each of these recordings of the tenant, with its marker labels."""
+    return {
+        row.id: row.markers
+        for row in session.execute(
+            select(RecordingRow.id, RecordingRow.markers).where(
+                RecordingRow.tenant_id == tenant_id, RecordingRow.id.in_(recording_ids)
+            )
+        )
+    }
 
 
 def get_comparison(
@@ -91,6 +234,35 @@ def get_comparison(
 ) -> ComparisonRow | None:
     row = session.get(ComparisonRow, comparison_id)
     return row if row is not None and row.tenant_id == tenant_id else None
+
+
+# Every column a poll shows, and the current result as PostgreSQL's own
+# rendering of the stored JSONB (``::text``): the result is never decoded and
+# re-encoded in Python, whatever its size or schema_version.
+_READ_STORED: Final = f"""
+SELECT {", ".join(f"c.{column.name}" for column in _COMPARISONS.c)}, r.result::text AS result_json
+FROM comparisons AS c
+LEFT JOIN comparison_results AS r
+    ON r.comparison_id = c.id AND r.algorithm_version = c.algorithm_version
+    AND c.status = '{ComparisonStatus.SUCCEEDED}'
+WHERE c.id = %(comparison_id)s AND c.tenant_id = %(tenant_id)s
+"""
+
+
+async def read_stored_comparison(
+    *, connection: AsyncConnection[Any], tenant_id: uuid.UUID, comparison_id: uuid.UUID
+) -> StoredComparison | None:
+    """The comparison and its current result's stored JSON text, in one query; None if unknown.
+
+    ``connection`` is an asyncio psycopg connection in autocommit
+    (``services.db.async_pool``): the read is one prepared statement.
+    """
+    async with connection.cursor(row_factory=namedtuple_row) as cursor:
+        await cursor.execute(
+            _READ_STORED, {"comparison_id": comparison_id, "tenant_id": tenant_id}, prepare=True
+        )
+        found = await cursor.fetchone()
+    return None if found is None else StoredComparison(found, found[-1])
 
 
 def get_current_result(

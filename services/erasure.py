@@ -19,11 +19,12 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Final, Protocol
 
-from sqlalchemy import Text, cast, delete, or_, select, update
+from sqlalchemy import Text, cast, delete, or_, select
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import ColumnElement
 
-from services.db.models import ComparisonRow, RecordingRow, utcnow
+from services.comparison_lifecycle import transitions
+from services.db.models import RecordingRow
 from services.db.models_batches import BatchRow
 from services.db.models_idempotency import IdempotencyKeyRow
 from services.results.curves import CURVES_PREFIX
@@ -146,18 +147,11 @@ def _delete_where(session: Session, *conditions: ColumnElement[bool]) -> Erased:
         return Erased(recordings=0, blob_keys=frozenset())
     ids = [row.id for row in doomed]
     # A queued comparison of a deleted recording could never be claimed.
-    session.execute(
-        update(ComparisonRow)
-        .where(
-            ComparisonRow.status == "queued",
-            or_(ComparisonRow.reference_id.in_(ids), ComparisonRow.candidate_id.in_(ids)),
-        )
-        .values(
-            status="failed",
-            error_code=RECORDING_DELETED,
-            error_message="a recording of this comparison was deleted before it ran",
-            finished_at=utcnow(),
-        )
+    transitions.fail_queued(
+        session,
+        of_recordings=ids,
+        code=RECORDING_DELETED,
+        message="a recording of this comparison was deleted before it ran",
     )
     session.execute(delete(RecordingRow).where(RecordingRow.id.in_(ids)))
     session.flush()

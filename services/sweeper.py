@@ -29,15 +29,17 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 from typing import Final, cast
 
-from sqlalchemy import Select, Table, func, literal, select, update
+from sqlalchemy import Table, func, select, update
 from sqlalchemy.orm import Session
 
+from services.comparison_lifecycle import OPEN, ComparisonStatus, transitions
+from services.comparison_lifecycle.transitions import TOO_MANY_ATTEMPTS
 from services.db.models import ComparisonRow, utcnow
-from services.db.models_batches import OPEN_ITEM_STATUSES, BatchItemRow
+from services.db.models_batches import BatchItemRow
 
 log = logging.getLogger(__name__)
 
-TOO_MANY_ATTEMPTS: Final = "too_many_attempts"
+__all__ = ["BATCH", "TOO_MANY_ATTEMPTS", "SweepLimits", "Swept", "sweep_comparisons"]
 # Rows changed per sweep; the next sweep takes the rest.
 BATCH: Final = 500
 
@@ -101,72 +103,46 @@ def sweep_comparisons(
     return swept
 
 
-def _dead_running(
-    limits: SweepLimits, now: datetime, *, hopeless: bool
-) -> Select[tuple[uuid.UUID]]:
-    c = _COMPARISONS.c
-    cutoff = now - timedelta(seconds=limits.running_deadline_s)
-    tries = c.attempts >= limits.max_attempts if hopeless else c.attempts < limits.max_attempts
-    return (
-        select(c.id)
-        .where(c.status == "running", c.started_at < cutoff, tries)
-        .limit(BATCH)
-        .with_for_update(skip_locked=True)
-    )
-
-
 def _end_hopeless(session: Session, limits: SweepLimits, now: datetime) -> list[uuid.UUID]:
     """Running past the deadline, started max_attempts times: failed, for good."""
-    c = _COMPARISONS.c
-    message = func.concat(
-        literal("started "),
-        c.attempts,
-        literal(
-            " times, and each time its worker died or was stopped at the task time limit "
-            "before it finished; it is not retried again"
-        ),
+    return transitions.end_hopeless(
+        session,
+        started_before=now - timedelta(seconds=limits.running_deadline_s),
+        max_attempts=limits.max_attempts,
+        now=now,
+        limit=BATCH,
     )
-    statement = (
-        update(_COMPARISONS)
-        .where(c.id.in_(_dead_running(limits, now, hopeless=True).scalar_subquery()))
-        .values(
-            status="failed", finished_at=now, error_code=TOO_MANY_ATTEMPTS, error_message=message
-        )
-        .returning(c.id)
-    )
-    return list(session.scalars(statement))
 
 
 def _requeue_dead(session: Session, limits: SweepLimits, now: datetime) -> list[uuid.UUID]:
     """Running past the deadline with attempts left: queued again."""
-    c = _COMPARISONS.c
-    statement = (
-        update(_COMPARISONS)
-        .where(c.id.in_(_dead_running(limits, now, hopeless=False).scalar_subquery()))
-        .values(status="queued", requeued_at=now)
-        .returning(c.id)
+    return transitions.requeue_dead(
+        session,
+        started_before=now - timedelta(seconds=limits.running_deadline_s),
+        max_attempts=limits.max_attempts,
+        now=now,
+        limit=BATCH,
     )
-    return list(session.scalars(statement))
 
 
 def _touch_stuck(session: Session, limits: SweepLimits, now: datetime) -> list[uuid.UUID]:
-    """Queued too long without a start: marked, to be published again."""
+    """Queued too long without a start: marked, to be published again (its status stays)."""
     c = _COMPARISONS.c
     cutoff = now - timedelta(seconds=limits.stuck_after_s)
     # A batch's comparisons wait their turn on the batch queue, often for
-    # minutes: the batch sweep (services.batch_runs) re-publishes those, there.
+    # minutes: the batch sweep (services.batches.sweep) re-publishes those, there.
     in_open_batch = (
         select(_BATCH_ITEMS.c.id)
         .where(
             _BATCH_ITEMS.c.comparison_id == c.id,
-            _BATCH_ITEMS.c.status.in_(OPEN_ITEM_STATUSES),
+            _BATCH_ITEMS.c.status.in_(OPEN),
         )
         .exists()
     )
     stuck = (
         select(c.id)
         .where(
-            c.status == "queued",
+            c.status == ComparisonStatus.QUEUED,
             func.coalesce(c.requeued_at, c.created_at) < cutoff,
             ~in_open_batch,
         )

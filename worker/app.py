@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from broker.queue import make_celery
 from services.db.session import make_engine, make_session_factory
 from services.logs import configure_logging
+from services.recording_cache import RecordingCache
 from services.settings import Settings, get_settings
 from services.storage import BlobStore, make_blob_store
 
@@ -45,7 +46,9 @@ celery_app.conf.update(
 class WorkerServices:
     engine: Engine
     session_factory: sessionmaker[Session]
+    single_statements: sessionmaker[Session]  # autocommit: for one-statement steps (the claim)
     blobs: BlobStore
+    recordings: RecordingCache  # the arrays this child read lately, for its next runs
     redis: redis.Redis  # for announcing finished comparisons
 
 
@@ -59,7 +62,9 @@ def _open() -> WorkerServices:
     return WorkerServices(
         engine=engine,
         session_factory=make_session_factory(engine),
+        single_statements=make_session_factory(engine, autocommit=True),
         blobs=make_blob_store(settings),
+        recordings=RecordingCache(),
         redis=redis.Redis.from_url(
             settings.redis_url, socket_connect_timeout=1.0, socket_timeout=1.0
         ),

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import redis
 
 from broker.queue import BATCH_QUEUE, RUN_BATCH_ITEM_TASK, publish_batch_items
-from services.batch_runs import BatchItemNotFound, BatchSweepLimits, run_batch_item, sweep_batches
+from services.batches import BatchItemNotFound, BatchSweepLimits, run_batch_item, sweep_batches
 from services.c3d import ReaderSandbox
 from services.c3d.sandbox import FALLBACK_TARGET
 from services.logs import log_context
@@ -71,6 +71,8 @@ def _run(item_id: str) -> str:
         try:
             outcome = run_batch_item(
                 session_factory=services.session_factory,
+                single_statements=services.single_statements,
+                recordings=services.recordings,
                 blobs=services.blobs,
                 reader=_reader,
                 item_id=parsed,
@@ -116,7 +118,7 @@ def _batch_queue_is_empty(services: PeriodicServices) -> bool:
 
 
 def sweep(services: PeriodicServices) -> None:
-    """The batch sweep (``services.batch_runs.sweep_batches``) with the settings' limits."""
+    """The batch sweep (``services.batches.sweep_batches``) with the settings' limits."""
 
     def publish(item_ids: Sequence[uuid.UUID]) -> None:
         publish_batch_items(services.celery, item_ids)

@@ -30,6 +30,8 @@ def _run(comparison_id: str) -> str:
         try:
             outcome = run_comparison(
                 session_factory=services.session_factory,
+                single_statements=services.single_statements,
+                recordings=services.recordings,
                 blobs=services.blobs,
                 comparison_id=parsed,
                 public_url=settings.public_url,

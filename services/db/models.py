@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import uuid
 from datetime import UTC, datetime
-from typing import Any, Final, Literal, get_args
+from typing import Any, Final
 
 from sqlalchemy import (
     JSON,
@@ -26,12 +26,12 @@ from sqlalchemy import (
 from sqlalchemy.dialects.postgresql import ARRAY
 from sqlalchemy.orm import Mapped, mapped_column
 
+from services.comparison_lifecycle.status import ComparisonStatus
 from services.db.base import Base
 
 DEFAULT_TENANT_ID: Final = uuid.UUID("00000000-0000-0000-0000-000000000001")
 
-ComparisonStatus = Literal["queued", "running", "succeeded", "failed"]
-COMPARISON_STATUSES: Final[tuple[str, ...]] = get_args(ComparisonStatus)
+COMPARISON_STATUSES: Final[tuple[str, ...]] = tuple(ComparisonStatus)
 
 
 def utcnow() -> datetime:
@@ -120,7 +120,9 @@ class ComparisonRow(Base):
     )
     options: Mapped[dict[str, Any]]
     options_schema_version: Mapped[int]
-    status: Mapped[str] = mapped_column(default="queued", server_default="queued")
+    status: Mapped[str] = mapped_column(
+        default=ComparisonStatus.QUEUED, server_default=ComparisonStatus.QUEUED.value
+    )
     callback_url: Mapped[str | None]
     attempts: Mapped[int] = mapped_column(default=0, server_default="0")
     error_code: Mapped[str | None]

@@ -4,7 +4,7 @@ A batch keeps its counters on its own row (``remaining``, ``succeeded``,
 ``failed``): an item's end decrements ``remaining`` in the statement that
 also tells whether it reached zero, so exactly one item's transaction sees
 the batch complete and writes its ``batch.completed`` event (see
-``services.batch_runs``). Each item is a row too: the row, not a Redis
+``services.batches.ending``). Each item is a row too: the row, not a Redis
 message, says the work exists (the sweeper re-publishes what the queue lost).
 """
 
@@ -17,6 +17,7 @@ from typing import Any, Final, Literal, get_args
 from sqlalchemy import CheckConstraint, ForeignKey, Index, func, text
 from sqlalchemy.orm import Mapped, mapped_column
 
+from services.comparison_lifecycle.status import OPEN, ComparisonStatus
 from services.db.base import Base
 from services.db.models import utcnow
 
@@ -24,9 +25,11 @@ BatchKind = Literal["compare", "recompute", "reparse"]
 BATCH_KINDS: Final[tuple[str, ...]] = get_args(BatchKind)
 ItemKind = Literal["comparison", "reparse"]
 ITEM_KINDS: Final[tuple[str, ...]] = get_args(ItemKind)
-ItemStatus = Literal["queued", "running", "succeeded", "failed"]
-ITEM_STATUSES: Final[tuple[str, ...]] = get_args(ItemStatus)
-OPEN_ITEM_STATUSES: Final = ("queued", "running")
+# An item's status is its comparison's (a comparison item ends with the
+# comparison's final status, copied in SQL), so it is the same enum.
+ItemStatus = ComparisonStatus
+ITEM_STATUSES: Final[tuple[str, ...]] = tuple(ComparisonStatus)
+OPEN_ITEM_STATUSES: Final = OPEN
 
 
 def _in(values: tuple[str, ...]) -> str:
@@ -67,12 +70,12 @@ class BatchItemRow(Base):
         Index(
             None,
             "comparison_id",
-            postgresql_where=text("status IN ('queued', 'running')"),
+            postgresql_where=text(f"status IN ({_in(OPEN)})"),
         ),
         Index(
             "ix_batch_items_open_queued_at",
             "queued_at",
-            postgresql_where=text("status IN ('queued', 'running')"),
+            postgresql_where=text(f"status IN ({_in(OPEN)})"),
         ),
         Index(None, "recording_id"),
     )
@@ -87,7 +90,9 @@ class BatchItemRow(Base):
     recording_id: Mapped[uuid.UUID | None] = mapped_column(
         ForeignKey("recordings.id", ondelete="SET NULL")
     )
-    status: Mapped[str] = mapped_column(default="queued", server_default="queued")
+    status: Mapped[str] = mapped_column(
+        default=ComparisonStatus.QUEUED, server_default=ComparisonStatus.QUEUED.value
+    )
     attempts: Mapped[int] = mapped_column(default=0, server_default="0")
     error_code: Mapped[str | None]
     error_message: Mapped[str | None]

@@ -2,12 +2,29 @@
 
 from __future__ import annotations
 
+import select
 from typing import Any
 
-from sqlalchemy import Engine, create_engine
+import orjson
+from psycopg.types.json import set_json_dumps, set_json_loads
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
 from services.settings import to_sqlalchemy_url
+
+
+def _dumps(value: Any) -> bytes:
+    # Non-str keys as the json module writes them (str(key)); NaN never
+    # reaches here (undefined values are None by then).
+    return orjson.dumps(value, option=orjson.OPT_NON_STR_KEYS)
+
+
+# JSON and JSONB parameters and columns, for every connection of the process:
+# orjson is several times faster than the json module both ways, and the
+# result of a comparison (tens of KB) is encoded once per run.
+set_json_dumps(_dumps)
+set_json_loads(orjson.loads)
 
 
 def make_engine(url: str, **options: Any) -> Engine:
@@ -15,14 +32,37 @@ def make_engine(url: str, **options: Any) -> Engine:
 
     ``options`` go to ``create_engine`` as they are.
 
-    ``pool_pre_ping``: a connection dropped by a database restart is replaced
-    on checkout instead of failing the request or task that drew it.
+    A connection dropped by a database restart is replaced on checkout instead
+    of failing the request or task that drew it. Not by SQLAlchemy's
+    ``pool_pre_ping`` (a ``SELECT 1`` round trip before every checkout, which
+    cost more than the queries of a poll), but by looking at the socket: an
+    idle connection has nothing to read unless the server closed it (EOF) or
+    said it is shutting down, so a readable socket means a dead connection.
     """
-    options.setdefault("pool_pre_ping", True)
-    return create_engine(to_sqlalchemy_url(url), **options)
+    engine = create_engine(to_sqlalchemy_url(url), **options)
+    if not options.get("pool_pre_ping"):
+        event.listen(engine, "checkout", _refuse_dead_connection)
+    return engine
 
 
-def make_session_factory(engine: Engine) -> sessionmaker[Session]:
+def _refuse_dead_connection(dbapi_connection: Any, record: Any, proxy: Any) -> None:
+    """Raise ``DisconnectionError`` (the pool then opens a new one) if the server hung up."""
+    pgconn = dbapi_connection.pgconn
+    if dbapi_connection.closed or pgconn.status != 0:  # 0: CONNECTION_OK
+        raise DisconnectionError("the connection is closed")
+    readable, _, _ = select.select([pgconn.socket], [], [], 0)
+    if readable:
+        raise DisconnectionError("the server closed the connection, or is closing it")
+
+
+def make_session_factory(engine: Engine, *, autocommit: bool = False) -> sessionmaker[Session]:
+    """Sessions on ``engine``; with ``autocommit`` each statement commits on its own.
+
+    Autocommit is for boundaries whose work is one statement (a poll's read,
+    a claim): no BEGIN and COMMIT round trips around it. Anything that must
+    be atomic across statements takes a session without it.
+    """
     # expire_on_commit=False: rows stay readable after the boundary commits
     # (the API serialises them after the commit, the task logs them).
-    return sessionmaker(engine, expire_on_commit=False)
+    bind = engine.execution_options(isolation_level="AUTOCOMMIT") if autocommit else engine
+    return sessionmaker(bind, expire_on_commit=False)

@@ -14,8 +14,7 @@ import pytest
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from services.batch_runs import BatchSweepLimits, sweep_batches
-from services.batches import BATCH_COMPLETED, create_compare_batch
+from services.batches import BATCH_COMPLETED, BatchSweepLimits, create_compare_batch, sweep_batches
 from services.db.models import DEFAULT_TENANT_ID, ComparisonRow, RecordingRow, utcnow
 from services.db.models_batches import BatchItemRow, BatchRow
 from services.db.models_webhooks import WebhookDeliveryRow, WebhookEndpointRow

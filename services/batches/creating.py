@@ -1,20 +1,4 @@
-"""Batches: asking for many comparisons, recomputations or re-parses at once; reading them.
-
-Three kinds, one shape (a ``batches`` row and one ``batch_items`` row per unit
-of work):
-
-* ``compare``: a list of pairs, one new comparison each, with shared options;
-* ``recompute``: a selection of the tenant's finished comparisons, run again
-  with the current algorithm; each keeps its older results beside the new one
-  (``comparison_results`` is keyed by comparison and algorithm version);
-* ``reparse``: a selection of recordings whose arrays an older reader wrote,
-  parsed again from the original.
-
-Creating one writes every row in the caller's transaction (bulk statements:
-a 10,000-pair batch is a handful of round trips) and returns the item ids to
-publish after the commit. Running an item, and ending the batch, is
-``services.batch_runs``.
-"""
+"""Creating a batch: every row in the caller's transaction, the item ids to publish after it."""
 
 from __future__ import annotations
 
@@ -23,98 +7,30 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final, cast
 
-from sqlalchemy import Select, Table, case, func, insert, or_, select, update
+from sqlalchemy import Select, Table, case, func, insert, or_, select
 from sqlalchemy.orm import Session
 
 from services.analysis.selection import unknown_labels
+from services.batches.errors import BatchTooLarge, InvalidBatch
+from services.batches.events import BATCH_COMPLETED, completed_event
+from services.batches.selections import ComparisonSelection, RecordingSelection, plain
 from services.c3d import ezc3d_backend, pyc3d_backend
+from services.comparison_lifecycle import FINAL, ComparisonStatus, transitions
 from services.comparison_runs import ALGORITHM_VERSION
 from services.db.models import ComparisonRow, RecordingRow, utcnow
 from services.db.models_batches import BatchItemRow, BatchKind, BatchRow
-from services.errors import DomainError, FieldError
+from services.errors import FieldError
 from services.options import parse_options, validate_options
-from services.pagination import Page, SortKey, fetch_page
 from services.webhooks.events import enqueue_event
 
-__all__ = [
-    "BATCH_COMPLETED",
-    "BatchCounts",
-    "BatchNotFound",
-    "BatchTooLarge",
-    "ComparisonSelection",
-    "CreatedBatch",
-    "InvalidBatch",
-    "RecordingSelection",
-    "batch_counts",
-    "completed_event",
-    "create_compare_batch",
-    "create_compare_batch_of_selection",
-    "create_recompute_batch",
-    "create_reparse_batch",
-    "current_reader_versions",
-    "get_batch",
-    "list_batches",
-]
-
-BATCH_COMPLETED: Final = "batch.completed"
-FINAL: Final = ("succeeded", "failed")
-
 _COMPARISONS = cast(Table, ComparisonRow.__table__)
+
+
 _ITEMS = cast(Table, BatchItemRow.__table__)
-_NEWEST_FIRST: Final = SortKey(
-    name="-created_at", column=BatchRow.created_at, descending=True, kind="time", nullable=False
-)
+
+
 # How many bad pairs one 422 names: enough to fix a script, not a 10,000-line answer.
 _MAX_ERRORS: Final = 20
-
-
-class BatchNotFound(DomainError):
-    code = "batch_not_found"
-
-    def __init__(self, batch_id: uuid.UUID) -> None:
-        super().__init__(f"no batch {batch_id}")
-
-
-class BatchTooLarge(DomainError):
-    code = "batch_too_large"
-
-    def __init__(self, count: int, limit: int, what: str) -> None:
-        super().__init__(f"{what} holds {count} items; a batch takes at most {limit}")
-        self.count = count
-        self.limit = limit
-
-
-class InvalidBatch(DomainError):
-    """Items of the request that cannot be run; ``errors`` names each (``pairs.3.candidate_id``)."""
-
-    code = "invalid_batch"
-
-    def __init__(self, errors: Sequence[FieldError]) -> None:
-        listed = "; ".join(f"{e.field}: {e.message}" for e in errors)
-        super().__init__(f"the batch cannot be created: {listed}")
-        self.errors = tuple(errors)
-
-
-@dataclass(frozen=True, slots=True)
-class ComparisonSelection:
-    """Which finished comparisons to recompute; every filter given must match."""
-
-    subject: str | None = None  # of the reference or the candidate
-    session: str | None = None  # of the reference or the candidate
-    status: str | None = None  # succeeded or failed; None: either
-    algorithm_version_not: str | None = None
-    older_than_current: bool = False  # current result not ALGORITHM_VERSION (or none)
-
-
-@dataclass(frozen=True, slots=True)
-class RecordingSelection:
-    """Which recordings to parse again; every filter given must match."""
-
-    subject: str | None = None
-    session: str | None = None
-    reader_version_not: str | None = None
-    outdated: bool = False  # parsed by another version of its reader than this one
-    recompute: bool = False  # then run each one's finished comparisons again (batch items too)
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,14 +38,6 @@ class CreatedBatch:
     batch: BatchRow
     item_ids: list[uuid.UUID]  # to publish once the transaction is committed
     deliveries: int  # webhook deliveries enqueued (an empty batch completes at once)
-
-
-@dataclass(frozen=True, slots=True)
-class BatchCounts:
-    queued: int = 0
-    running: int = 0
-    succeeded: int = 0
-    failed: int = 0
 
 
 def create_compare_batch(
@@ -186,7 +94,7 @@ def create_compare_batch(
             "candidate_id": candidate_id,
             "options": validated,
             "options_schema_version": validated["schema_version"],
-            "status": "queued",
+            "status": ComparisonStatus.QUEUED,
             "attempts": 0,
             "callback_url": None,
             "created_at": now,
@@ -215,21 +123,9 @@ def create_recompute_batch(
     ids = list(session.scalars(locked.with_for_update(skip_locked=True)))
     if len(ids) > max_items:
         raise BatchTooLarge(_count(session, query), max_items, "the selection")
-    batch = _new_batch(session, tenant_id, "recompute", {"selection": _plain(selection)}, len(ids))
+    batch = _new_batch(session, tenant_id, "recompute", {"selection": plain(selection)}, len(ids))
     if ids:
-        session.execute(
-            update(_COMPARISONS)
-            .where(c.id.in_(ids))
-            .values(
-                status="queued",
-                attempts=0,
-                error_code=None,
-                error_message=None,
-                started_at=None,
-                finished_at=None,
-                requeued_at=None,
-            )
-        )
+        transitions.reset(session, which=ids)
     return _add_items(session, batch, "comparison", ids)
 
 
@@ -259,7 +155,7 @@ def create_compare_batch_of_selection(
         options=options,
         max_items=max_items,
     )
-    created.batch.request = {**created.batch.request, "selection": _plain(selection)}
+    created.batch.request = {**created.batch.request, "selection": plain(selection)}
     return created
 
 
@@ -308,7 +204,7 @@ def create_reparse_batch(
     ids = list(session.scalars(query.order_by(r.created_at, r.id).limit(max_items + 1)))
     if len(ids) > max_items:
         raise BatchTooLarge(_count(session, query), max_items, "the selection")
-    batch = _new_batch(session, tenant_id, "reparse", {"reparse": _plain(selection)}, len(ids))
+    batch = _new_batch(session, tenant_id, "reparse", {"reparse": plain(selection)}, len(ids))
     return _add_items(session, batch, "reparse", ids)
 
 
@@ -317,68 +213,6 @@ def current_reader_versions() -> dict[str, str]:
     return {
         ezc3d_backend.READER: ezc3d_backend.READER_VERSION,
         pyc3d_backend.READER: pyc3d_backend.READER_VERSION,
-    }
-
-
-def get_batch(*, session: Session, tenant_id: uuid.UUID, batch_id: uuid.UUID) -> BatchRow | None:
-    row = session.get(BatchRow, batch_id)
-    return row if row is not None and row.tenant_id == tenant_id else None
-
-
-def list_batches(
-    *, session: Session, tenant_id: uuid.UUID, cursor: str | None = None, limit: int = 50
-) -> Page[BatchRow]:
-    """The tenant's batches, newest first."""
-    query = select(BatchRow).where(BatchRow.tenant_id == tenant_id)
-    return fetch_page(
-        session, query, key=_NEWEST_FIRST, id_column=BatchRow.id, cursor=cursor, limit=limit
-    )
-
-
-def batch_counts(
-    *, session: Session, batch_ids: Sequence[uuid.UUID]
-) -> dict[uuid.UUID, BatchCounts]:
-    """Items per status of each batch, in one query.
-
-    An open comparison item counts as its comparison is (queued or running):
-    the worker does not spend a write per item to say it started one.
-    """
-    i = _ITEMS.c
-    c = _COMPARISONS.c
-    status = case(
-        (i.status.in_(FINAL), i.status),
-        (i.kind == "comparison", func.coalesce(c.status, i.status)),
-        else_=i.status,
-    )
-    # A comparison already final whose item is not closed yet: running, for a moment.
-    shown = case((status.in_(FINAL) & i.status.notin_(FINAL), "running"), else_=status)
-    rows = session.execute(
-        select(i.batch_id, shown, func.count())
-        .select_from(_ITEMS.outerjoin(_COMPARISONS, c.id == i.comparison_id))
-        .where(i.batch_id.in_(batch_ids))
-        .group_by(i.batch_id, shown)
-    )
-    found: dict[uuid.UUID, dict[str, int]] = {batch_id: {} for batch_id in batch_ids}
-    for batch_id, name, count in rows:
-        found[batch_id][name] = int(count)
-    return {batch_id: BatchCounts(**counts) for batch_id, counts in found.items()}
-
-
-def completed_event(batch: BatchRow, *, public_url: str | None = None) -> dict[str, Any]:
-    """The ``batch.completed`` payload: the batch's final counts and where to read it."""
-    path = f"/v1/batches/{batch.id}"
-    finished = batch.finished_at or utcnow()
-    return {
-        "type": BATCH_COMPLETED,
-        "timestamp": finished.isoformat().replace("+00:00", "Z"),
-        "data": {
-            "batch_id": str(batch.id),
-            "kind": batch.kind,
-            "total": batch.total,
-            "succeeded": batch.succeeded,
-            "failed": batch.failed,
-            "url": public_url.rstrip("/") + path if public_url else path,
-        },
     }
 
 
@@ -418,9 +252,3 @@ def _add_items(
 
 def _count(session: Session, query: Select[Any]) -> int:
     return int(session.scalar(select(func.count()).select_from(query.subquery())) or 0)
-
-
-def _plain(selection: ComparisonSelection | RecordingSelection) -> dict[str, Any]:
-    """The filters given (None and False left out), as stored with the batch."""
-    fields = {name: getattr(selection, name) for name in selection.__dataclass_fields__}
-    return {name: value for name, value in fields.items() if value not in (None, False)}

@@ -1,0 +1,270 @@
+"""Every change of a comparison's status, each one guarded statement.
+
+A transition is an ``UPDATE ... WHERE status IN (...)``: the guard is what
+makes it safe when two workers, a worker and the sweeper, or a late duplicate
+message race for the same row; whoever's statement does not match changed
+nothing, and says so (``None``, ``False``, or an id left out of a list).
+They run in the caller's transaction and never commit: the boundary (the
+task, the sweep, the request) does.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, Final, cast
+
+from sqlalchemy import Select, Table, bindparam, func, literal, select, update
+from sqlalchemy.orm import Session
+
+from services.comparison_lifecycle.status import CLAIMABLE, FINAL, ComparisonStatus
+from services.db.models import ComparisonRow, RecordingRow, utcnow
+from services.db.models_webhooks import WebhookEndpointRow
+
+TOO_MANY_ATTEMPTS: Final = "too_many_attempts"
+
+_COMPARISONS = cast(Table, ComparisonRow.__table__)
+_RECORDINGS = cast(Table, RecordingRow.__table__)
+_REFERENCE = _RECORDINGS.alias("reference")
+_CANDIDATE = _RECORDINGS.alias("candidate")
+_C = _COMPARISONS.c
+_ENDPOINTS = cast(Table, WebhookEndpointRow.__table__)
+
+# What a reset clears: the run's own traces. The pooled columns and the
+# current result stay until a new result replaces them.
+_RESET: Final[dict[str, Any]] = {
+    "status": ComparisonStatus.QUEUED,
+    "attempts": 0,
+    "error_code": None,
+    "error_message": None,
+    "started_at": None,
+    "finished_at": None,
+    "requeued_at": None,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Claim:
+    """What a claimed comparison's run needs: where its arrays are, and its options."""
+
+    reference_arrays_key: str
+    candidate_arrays_key: str
+    options: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class Pooled:
+    """The pooled numbers a success copies onto the comparison (to list and sort by)."""
+
+    pearson: float | None
+    mse: float | None
+    rmse: float | None
+    coverage: float
+    frames_compared: int
+    markers_compared: int
+
+
+@dataclass(frozen=True, slots=True)
+class Finished:
+    """A comparison just given its final status."""
+
+    # A callback_url or an active endpoint subscribed to the event: deliveries
+    # to enqueue. Known from the UPDATE itself, so most runs (nobody
+    # listening) spend no query on webhooks.
+    listened: bool
+
+
+def _listened(status: ComparisonStatus) -> Any:
+    subscribed = (
+        select(_ENDPOINTS.c.id)
+        .where(
+            _ENDPOINTS.c.tenant_id == _C.tenant_id,
+            _ENDPOINTS.c.disabled_at.is_(None),
+            _ENDPOINTS.c.event_types.contains([f"comparison.{status}"]),
+        )
+        .exists()
+    )
+    return (_C.callback_url.is_not(None) | subscribed).label("listened")
+
+
+_LISTENED: Final = {status: _listened(status) for status in FINAL}
+
+
+# Built once: constructing an UPDATE with two aliased joins costs more than
+# sending it. The values are bound per call.
+_CLAIM: Final = (
+    update(_COMPARISONS)
+    .where(
+        _C.id == bindparam("comparison_id"),
+        _C.status.in_(CLAIMABLE),
+        _REFERENCE.c.id == _C.reference_id,
+        _CANDIDATE.c.id == _C.candidate_id,
+    )
+    .values(
+        status=ComparisonStatus.RUNNING,
+        started_at=bindparam("now"),
+        attempts=_C.attempts + 1,
+    )
+    .returning(_REFERENCE.c.arrays_key, _CANDIDATE.c.arrays_key, _C.options)
+)
+
+
+def claim(session: Session, comparison_id: uuid.UUID) -> Claim | None:
+    """queued or running -> running, one more attempt; None if not claimable (or unknown).
+
+    One statement (the recordings joined in the UPDATE): the claim and what
+    the run reads are a single round trip.
+    """
+    row = session.execute(_CLAIM, {"comparison_id": comparison_id, "now": utcnow()}).one_or_none()
+    return None if row is None else Claim(row[0], row[1], row[2])
+
+
+def status_of(session: Session, comparison_id: uuid.UUID) -> ComparisonStatus | None:
+    found = session.scalar(select(_C.status).where(_C.id == comparison_id))
+    return None if found is None else ComparisonStatus(found)
+
+
+def succeed(
+    session: Session, comparison_id: uuid.UUID, *, algorithm_version: str, pooled: Pooled
+) -> Finished:
+    """-> succeeded, with the pooled numbers of the result just written beside it.
+
+    Unguarded on purpose: the result was upserted in this transaction, and the
+    newest result is the current one whatever a concurrent run recorded.
+    """
+    listened = session.scalar(
+        update(_COMPARISONS)
+        .where(_C.id == comparison_id)
+        .values(
+            status=ComparisonStatus.SUCCEEDED,
+            finished_at=utcnow(),
+            algorithm_version=algorithm_version,
+            error_code=None,
+            error_message=None,
+            pearson=pooled.pearson,
+            mse=pooled.mse,
+            rmse=pooled.rmse,
+            coverage=pooled.coverage,
+            frames_compared=pooled.frames_compared,
+            markers_compared=pooled.markers_compared,
+        )
+        .returning(_LISTENED[ComparisonStatus.SUCCEEDED])
+    )
+    return Finished(listened=bool(listened))
+
+
+def fail(session: Session, comparison_id: uuid.UUID, *, code: str, message: str) -> Finished | None:
+    """-> failed with ``code``; None if it had succeeded (a success is never undone)."""
+    listened = session.scalar(
+        update(_COMPARISONS)
+        # A concurrent delivery of the same task may have recorded a success.
+        .where(_C.id == comparison_id, _C.status != ComparisonStatus.SUCCEEDED)
+        .values(
+            status=ComparisonStatus.FAILED,
+            finished_at=utcnow(),
+            error_code=code,
+            error_message=message,
+        )
+        .returning(_LISTENED[ComparisonStatus.FAILED])
+    )
+    return None if listened is None else Finished(listened=bool(listened))
+
+
+def fail_queued(
+    session: Session, *, of_recordings: Sequence[uuid.UUID], code: str, message: str
+) -> None:
+    """Queued comparisons of these recordings -> failed: they could never be claimed now."""
+    session.execute(
+        update(_COMPARISONS)
+        .where(
+            _C.status == ComparisonStatus.QUEUED,
+            _C.reference_id.in_(of_recordings) | _C.candidate_id.in_(of_recordings),
+        )
+        .values(
+            status=ComparisonStatus.FAILED,
+            error_code=code,
+            error_message=message,
+            finished_at=utcnow(),
+        )
+    )
+
+
+def _dead_running(
+    *, started_before: datetime, max_attempts: int, hopeless: bool, limit: int
+) -> Select[tuple[uuid.UUID]]:
+    tries = _C.attempts >= max_attempts if hopeless else _C.attempts < max_attempts
+    return (
+        select(_C.id)
+        .where(_C.status == ComparisonStatus.RUNNING, _C.started_at < started_before, tries)
+        .limit(limit)
+        .with_for_update(skip_locked=True)
+    )
+
+
+def end_hopeless(
+    session: Session, *, started_before: datetime, max_attempts: int, now: datetime, limit: int
+) -> list[uuid.UUID]:
+    """Running since before ``started_before`` after ``max_attempts`` starts -> failed, for good.
+
+    ``FOR UPDATE SKIP LOCKED``: two sweepers never take the same row.
+    """
+    message = func.concat(
+        literal("started "),
+        _C.attempts,
+        literal(
+            " times, and each time its worker died or was stopped at the task time limit "
+            "before it finished; it is not retried again"
+        ),
+    )
+    dead = _dead_running(
+        started_before=started_before, max_attempts=max_attempts, hopeless=True, limit=limit
+    )
+    statement = (
+        update(_COMPARISONS)
+        .where(_C.id.in_(dead.scalar_subquery()))
+        .values(
+            status=ComparisonStatus.FAILED,
+            finished_at=now,
+            error_code=TOO_MANY_ATTEMPTS,
+            error_message=message,
+        )
+        .returning(_C.id)
+    )
+    return list(session.scalars(statement))
+
+
+def requeue_dead(
+    session: Session, *, started_before: datetime, max_attempts: int, now: datetime, limit: int
+) -> list[uuid.UUID]:
+    """Running since before ``started_before`` with attempts left -> queued; publish them."""
+    dead = _dead_running(
+        started_before=started_before, max_attempts=max_attempts, hopeless=False, limit=limit
+    )
+    statement = (
+        update(_COMPARISONS)
+        .where(_C.id.in_(dead.scalar_subquery()))
+        .values(status=ComparisonStatus.QUEUED, requeued_at=now)
+        .returning(_C.id)
+    )
+    return list(session.scalars(statement))
+
+
+def reset(
+    session: Session, *, which: Sequence[uuid.UUID] | Select[tuple[uuid.UUID]]
+) -> list[uuid.UUID]:
+    """Finished comparisons among ``which`` -> queued, attempts from zero; the ids reset.
+
+    ``which`` is ids or a query of ids (lock it ``FOR UPDATE SKIP LOCKED`` so
+    that a concurrent batch cannot take the same ones). Comparisons still
+    queued or running are left alone: they will run anyway.
+    """
+    chosen = which.scalar_subquery() if isinstance(which, Select) else list(which)
+    statement = (
+        update(_COMPARISONS)
+        .where(_C.id.in_(chosen), _C.status.in_(FINAL))
+        .values(**_RESET)
+        .returning(_C.id)
+    )
+    return list(session.scalars(statement))
