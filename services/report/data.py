@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from services.c3d.arrays import ArraysFormatError, recording_from_npz
 from services.c3d.recording import Recording
+from services.comparison_lifecycle import ComparisonStatus
 from services.comparisons import get_comparison, get_current_result
 from services.db.models import RecordingRow
 from services.errors import ComparisonNotFound
@@ -59,7 +60,7 @@ def load_report_input(
     if row is None:
         raise ComparisonNotFound(comparison_id)
     current = None
-    if row.status == "succeeded":
+    if row.status == ComparisonStatus.SUCCEEDED:
         current = get_current_result(
             session=session, tenant_id=tenant_id, comparison_id=comparison_id
         )

@@ -14,6 +14,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from services.comparison_lifecycle import FINAL
 from services.db.models import ComparisonRow, utcnow
 from services.db.models_webhooks import WebhookDeliveryRow, WebhookEndpointRow
 
@@ -90,7 +91,7 @@ def enqueue_comparison_deliveries(
     """The deliveries of a comparison's final status; call in the transaction that set it."""
     session.flush()
     row = session.get(ComparisonRow, comparison_id, populate_existing=True)
-    if row is None or row.status not in ("succeeded", "failed"):
+    if row is None or row.status not in FINAL:
         return 0
     event_type, payload = comparison_event(row, now=utcnow(), public_url=public_url)
     return enqueue_event(
