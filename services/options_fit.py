@@ -101,6 +101,16 @@ def _lowpass_problems(
     return []
 
 
+def needs_recordings(options: ComparisonOptionsV2) -> bool:
+    """Whether ``option_problems`` could find anything: the options name a marker, cut a
+    window or filter. Any other options fit every pair, and the request needs no read
+    of the recordings (the INSERT checks that they exist).
+    """
+    windows = (options.window.reference, options.window.candidate)
+    cut = any(w.start_s is not None or w.end_s is not None for w in windows)
+    return cut or options.preprocess.lowpass is not None or bool(unknown_labels(options, (), ()))
+
+
 def option_problems(
     options: ComparisonOptionsV2, reference: StoredRecording, candidate: StoredRecording
 ) -> list[FieldError]:
