@@ -57,6 +57,8 @@ def kept_frames(window: WindowOptions, frames: int, rate_hz: float) -> tuple[int
 def _window_problems(
     window: WindowOptions, recording: StoredRecording, role: str
 ) -> list[FieldError]:
+    if window.start_s is None and window.end_s is None:
+        return []  # no window: a short recording is the run's to judge, not an option's fault
     start, stop = kept_frames(window, recording.frames, recording.rate_hz)
     if start < recording.frames and stop - start >= 2:
         return []
