@@ -1,15 +1,23 @@
-"""Shared fixtures: where the real C3D corpus lives.
+"""Shared fixtures: where the real C3D corpus lives, the run's PostgreSQL, the shared stack.
 
 Tests read real files from ``../shared/c3d`` (override with ``C3DSIM_CORPUS``);
 they are never copied into the repository.
+
+The suite runs under pytest-xdist (``-n auto`` in pyproject.toml): every worker
+is its own process, so each session fixture here (the PostgreSQL, the shared
+stack) exists once per worker, in that worker's temp directory, on ports of its
+own. Tests of one worker run one at a time. The end of the run prints its wall
+time beside the sum of the tests' own durations and the machine's load.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Final
 
 import pytest
 from sqlalchemy import Connection, Engine
@@ -19,9 +27,14 @@ from devstack.servers import PostgresHandle, start_postgres
 from services.db.migrate import upgrade
 from services.db.session import make_engine
 
+if TYPE_CHECKING:
+    from tests.e2e.stack import Stack
+
 REPO = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("C3DSIM_CORPUS", REPO.parent / "shared" / "c3d")).resolve()
 _REPORT = pytest.StashKey[list[str]]()
+# Where a worker leaves its report lines for the controller (pytest-xdist's workeroutput).
+_WORKER_REPORT = "c3dsim_report"
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -30,6 +43,107 @@ def pytest_configure(config: pytest.Config) -> None:
     if not (CORPUS / "INDEX.tsv").is_file():
         raise pytest.UsageError(f"the C3D corpus is missing: {CORPUS} (set C3DSIM_CORPUS)")
     config.stash[_REPORT] = []
+    if not _is_worker(config):
+        config.pluginmanager.register(_Clock(config), "c3dsim-clock")
+
+
+def _is_worker(config: pytest.Config) -> bool:
+    return hasattr(config, "workerinput")
+
+
+class _Clock:
+    """The run's wall time beside what its tests took, printed at the end (the controller's)."""
+
+    def __init__(self, config: pytest.Config) -> None:
+        self.config = config
+        self.started = time.monotonic()
+        self.load_at_start = os.getloadavg()
+        self.test_seconds = 0.0  # setup + call + teardown of every test, summed
+        self.tests = 0
+
+    def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
+        # Under xdist the controller is handed every worker's reports too.
+        self.test_seconds += report.duration
+        self.tests += report.when == "call"
+
+    @pytest.hookimpl(trylast=True)
+    def pytest_terminal_summary(self, terminalreporter: Any) -> None:
+        wall = time.monotonic() - self.started
+        workers = getattr(self.config.option, "numprocesses", None) or 0
+        dist = self.config.getoption("dist", "no")
+        how = f"--dist {dist} over {workers} xdist workers" if workers else "in one process"
+        before = " ".join(f"{x:.2f}" for x in self.load_at_start)
+        after = " ".join(f"{x:.2f}" for x in os.getloadavg())
+        terminalreporter.write_line(
+            f"c3dsim suite: wall time {wall:.1f} s ({how}); the {self.tests} tests' setup, call "
+            f"and teardown sum to {self.test_seconds:.1f} s; load average {before} at the start, "
+            f"{after} at the end"
+        )
+
+
+# The units of work the slowest first, so that neither worker is left with a
+# long one at the end (a unit is a module, or the whole folder of one stack;
+# see _work_unit). Measured with --durations; the README lists them.
+SLOWEST_FIRST: Final = (
+    "tests/client",  # one stack for the folder, the whole corpus ingested thrice
+    "tests/faults/test_worker_killed.py",  # its own stack; a worker killed, recovered
+    "tests/e2e/test_batches.py",  # its own stack; a 2,000-pair batch
+    "tests/e2e/test_s3_workers.py",  # its own stack on moto's S3, two workers
+    "tests/faults/test_outages.py",  # its own stack; Redis and PostgreSQL stopped
+    "tests/webhooks/test_api.py",  # two stacks of its own
+    "tests/faults/test_load.py",  # 500 comparisons from 20 clients
+    "tests/report/test_report_e2e.py",  # Chromium
+)
+# Folders whose modules share a stack of the folder's own (a package-scoped
+# fixture): run by one worker, or each worker would start it.
+_ONE_UNIT_FOLDERS: Final = ("tests/client",)
+
+
+def _work_unit(nodeid: str) -> str:
+    """The unit pytest-xdist hands to one worker: the test's module, or its one-stack folder."""
+    module = nodeid.split("::", 1)[0]
+    for folder in _ONE_UNIT_FOLDERS:
+        if module.startswith(folder + "/"):
+            return folder
+    return module
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # The slowest units first, the rest as collected. A stable sort keeps every
+    # module's tests together and in their order; every worker collects and
+    # sorts alike, as xdist requires.
+    rank = {unit: i for i, unit in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(_work_unit(item.nodeid), len(rank)))
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
+    """``--dist loadscope`` by ``_work_unit``: whole modules, one-stack folders whole.
+
+    So a module-scoped stack starts once, not on both workers, and the session
+    ones (the shared stack, PostgreSQL) once per worker.
+    """
+    if config.getvalue("dist") != "loadscope":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class StackScopeScheduling(LoadScopeScheduling):  # type: ignore[misc]
+        def _split_scope(self, nodeid: str) -> str:
+            return _work_unit(nodeid)
+
+    return StackScopeScheduling(config, log)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    # A worker's report lines travel to the controller, which prints them.
+    if _is_worker(session.config):
+        session.config.workeroutput[_WORKER_REPORT] = session.config.stash[_REPORT]  # type: ignore[attr-defined]
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node: Any, error: object) -> None:
+    # pytest-xdist's hook, on the controller: a worker has finished.
+    node.config.stash[_REPORT].extend(getattr(node, "workeroutput", {}).get(_WORKER_REPORT, []))
 
 
 def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
@@ -87,3 +201,85 @@ def session_factory(connection: Connection) -> sessionmaker[Session]:
 def session(session_factory: sessionmaker[Session]) -> Iterator[Session]:
     with session_factory() as session:
         yield session
+
+
+class _SharedStack:
+    """The shared stack, started in a thread as soon as the collection shows a test needs it.
+
+    A stack takes seconds to start (a minute on a loaded machine): started
+    during collection and while the first tests run, it is not all paid inside
+    the first test that asks for it, nor against that test's timeout.
+    """
+
+    def __init__(self, base: Path) -> None:
+        self.base = base
+        self.ready = threading.Event()
+        self.stop = threading.Event()
+        self.running: Stack | None = None
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._run, name="shared-stack", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        from tests.e2e.stack import SHARED_PARSE_TIMEOUT_S, SHARED_UPLOAD_LIMIT_BYTES, running_stack
+
+        try:
+            with running_stack(
+                self.base,
+                upload_limit_bytes=SHARED_UPLOAD_LIMIT_BYTES,
+                env={"C3DSIM_PARSE_TIMEOUT_S": str(SHARED_PARSE_TIMEOUT_S)},
+            ) as running:
+                self.running = running
+                self.ready.set()
+                self.stop.wait()
+        except BaseException as exc:  # handed to the fixture, which raises it in the test
+            self.error = exc
+        finally:
+            self.ready.set()
+
+    def get(self) -> Stack:
+        self.ready.wait()
+        if self.error is not None:
+            raise RuntimeError("the shared stack did not start") from self.error
+        assert self.running is not None
+        return self.running
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join()
+
+
+_SHARED_STACK = pytest.StashKey[_SharedStack]()
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    if any("shared_stack" in getattr(item, "fixturenames", ()) for item in session.items):
+        factory = session.config._tmp_path_factory  # type: ignore[attr-defined]
+        session.config.stash[_SHARED_STACK] = _SharedStack(factory.mktemp("shared-stack"))
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shared = config.stash.get(_SHARED_STACK, None)
+    if shared is not None:
+        shared.close()
+
+
+@pytest.fixture(scope="session")
+def shared_stack(pytestconfig: pytest.Config) -> Iterator[Stack]:
+    """One healthy stack per test process (per xdist worker), for every test that breaks nothing.
+
+    PostgreSQL, Redis, uvicorn and a Celery worker, started once (seconds on a
+    quiet machine, in the background from the end of collection) and shared by
+    the folders whose tests only talk to it: the ``stack`` of tests/e2e,
+    tests/report and tests/faults. Tests keep apart by ids and tenants; a test
+    that kills or stops a server, or needs other settings, starts its own with
+    ``running_stack``. The upload limit is small (8 MiB) so that the 413 tests
+    need not send hundreds of megabytes; a reader that hangs is stopped after
+    3 s, tried once more, and the fallback reader takes over, so a hostile file
+    is answered within 10 s. Stopped, children first, when the run ends.
+    """
+    shared = pytestconfig.stash.get(_SHARED_STACK, None)
+    if shared is None:  # asked for by a test the collection did not show (a plugin's)
+        factory = pytestconfig._tmp_path_factory  # type: ignore[attr-defined]
+        shared = pytestconfig.stash[_SHARED_STACK] = _SharedStack(factory.mktemp("shared-stack"))
+    yield shared.get()

@@ -1,8 +1,8 @@
 """One real stack for the end-to-end tests: PostgreSQL, Redis, uvicorn and a Celery worker.
 
-Started once per session (a few seconds) in a temp directory and stopped at
-the end, children first. The upload limit is small (8 MiB) so that the 413
-test does not have to send hundreds of megabytes.
+It is the run's shared stack (tests/conftest.py), started once per test
+process and stopped at the end, children first. The upload limit is small
+(8 MiB) so that the 413 test does not have to send hundreds of megabytes.
 """
 
 from __future__ import annotations
@@ -15,24 +15,19 @@ import httpx
 import pytest
 
 from tests.e2e.client import keyed_client, make_key, upload
-from tests.e2e.stack import Stack, running_stack
+from tests.e2e.stack import SHARED_PARSE_TIMEOUT_S, SHARED_UPLOAD_LIMIT_BYTES, Stack
 
-UPLOAD_LIMIT_BYTES = 8 * 2**20
-PARSE_TIMEOUT_S = 3.0
+UPLOAD_LIMIT_BYTES = SHARED_UPLOAD_LIMIT_BYTES
+PARSE_TIMEOUT_S = SHARED_PARSE_TIMEOUT_S
 SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
 OTHER_TENANT = "lab-b"
 
 
 @pytest.fixture(scope="session")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    with running_stack(
-        tmp_path_factory.mktemp("stack"),
-        upload_limit_bytes=UPLOAD_LIMIT_BYTES,
-        # A reader that hangs is stopped after this, then tried once more and the
-        # fallback reader takes over: a hostile file is answered within 10 s.
-        env={"C3DSIM_PARSE_TIMEOUT_S": str(PARSE_TIMEOUT_S)},
-    ) as running:
-        yield running
+def stack(shared_stack: Stack) -> Stack:
+    # A hanging reader is stopped after PARSE_TIMEOUT_S, then tried once more
+    # and the fallback reader takes over: a hostile file is answered within 10 s.
+    return shared_stack
 
 
 @pytest.fixture(scope="session")

@@ -28,7 +28,11 @@ from devstack.servers import (
 from services.db.migrate import upgrade
 
 REPO = Path(__file__).resolve().parents[2]
-_READY_TIMEOUT_S = 90.0
+# A liveness bound, generous: two workers may start stacks at once on a busy 2-core machine.
+_READY_TIMEOUT_S = 180.0
+# The settings of the shared stack (tests/conftest.py's ``shared_stack``).
+SHARED_UPLOAD_LIMIT_BYTES = 8 * 2**20
+SHARED_PARSE_TIMEOUT_S = 3.0
 
 
 @dataclass

@@ -1,8 +1,9 @@
 """Fault tests: real stacks, some of them broken on purpose (a worker killed, a server stopped).
 
 Every HTTP client of these tests is made by ``client_of`` (one place to add
-whatever a request must carry). ``stack`` is one healthy stack for the tests
-that break nothing; a test that kills or stops something starts its own.
+whatever a request must carry). ``stack`` is the run's shared healthy stack
+(tests/conftest.py) for the tests that break nothing; a test that kills or
+stops something starts its own.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import psycopg
 import pytest
 
 from tests.e2e.client import DEFAULT_TENANT, keyed_client, make_key, upload
-from tests.e2e.stack import Stack, running_stack
+from tests.e2e.stack import Stack
 
 SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
 
@@ -52,9 +53,9 @@ def sql(stack: Stack, query: str, *params: object) -> list[tuple[object, ...]]:
 
 
 @pytest.fixture(scope="session")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    with running_stack(tmp_path_factory.mktemp("faults-stack")) as running:
-        yield running
+def stack(shared_stack: Stack) -> Stack:
+    """The run's shared healthy stack (tests/conftest.py): these tests break nothing of it."""
+    return shared_stack
 
 
 def until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
