@@ -8,8 +8,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 
 class CommandError(Exception):
     """A failure to report as one line on stderr; ``exit_code`` says whose fault it is."""
@@ -32,7 +30,10 @@ class UsageError(CommandError):
 
 
 def _plain(value: object) -> object:
-    # numpy scalars (np.int64 is not an int) that slipped into a result.
+    # numpy scalars (np.int64 is not an int) that slipped into a result. Imported
+    # here: --help need not load numpy.
+    import numpy as np
+
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")

@@ -35,21 +35,30 @@ def add_parser(commands: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    # Imported on use: the reader and the indicators are the slow imports, and
-    # --help or synth need neither.
-    from cli.reading import read_recording
-    from services.analysis.pipeline import analyse
-    from services.errors import InvalidOptions
-    from services.indicators import NothingToCompare
-    from services.options import parse_options
+    from concurrent.futures import ThreadPoolExecutor
 
-    try:
-        options = parse_options(options_argument(args.options))
-    except InvalidOptions as exc:
-        named = "; ".join(f"{e.field}: {e.message}" for e in exc.errors)
-        raise BadInput(f"invalid options: {named}") from exc
-    reference = read_recording(args.reference)
-    candidate = read_recording(args.candidate)
+    from cli.reading import read_recording
+
+    # The files are read (in the reader's own process, see services.c3d.sandbox)
+    # while this process imports the analysis and loads its compiled kernel:
+    # on two cores the two overlap instead of adding up.
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="read") as pool:
+        reading = pool.submit(
+            lambda: [read_recording(args.reference), read_recording(args.candidate)]
+        )
+        # Imported on use: the analysis is the slow import, and --help or synth need none of it.
+        from services.analysis.pipeline import analyse
+        from services.errors import InvalidOptions
+        from services.indicators import NothingToCompare, warm_up
+        from services.options import parse_options
+
+        try:
+            options = parse_options(options_argument(args.options))
+        except InvalidOptions as exc:
+            named = "; ".join(f"{e.field}: {e.message}" for e in exc.errors)
+            raise BadInput(f"invalid options: {named}") from exc
+        warm_up()
+        reference, candidate = reading.result()
     try:
         result = analyse(reference, candidate, options)
     except NothingToCompare as exc:

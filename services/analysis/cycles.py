@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from typing import Any, Final, Literal
 
 import numpy as np
-from scipy import signal
 
 from services.c3d.labels import match_keys, strip_prefix
 from services.c3d.recording import Event, Recording
@@ -271,6 +270,8 @@ def _bridge(values: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def _trace(recording: Recording, column: int, axis: Axis) -> _Trace:
+    from scipy import signal  # on use: scipy.signal costs seconds to import
+
     xyz = recording.positions_mm[:, column, :]
     present = ~np.isnan(xyz[:, 0])
     if present.sum() < 2:
@@ -295,6 +296,8 @@ class _Period:
 
 def _autocorrelation(values: np.ndarray) -> np.ndarray:
     """Biased autocorrelation of the detrended signal, 1 at lag 0, lags ``0..n-1``."""
+    from scipy import signal  # on use: scipy.signal costs seconds to import
+
     centred = signal.detrend(values)
     n = centred.shape[0]
     spectrum = np.fft.rfft(centred, 2 * n)
@@ -313,6 +316,8 @@ def _period(
     first drops below zero, past the lag-0 lobe) to ``max_period_s`` capped at
     half the recording (two periods must fit).
     """
+    from scipy import signal  # on use: scipy.signal costs seconds to import
+
     acf = _autocorrelation(values)
     n = acf.shape[0]
     if min_period_s is None:
@@ -423,6 +428,8 @@ def cycles_from_marker(
     longer than 0.25 s (or touching an edge) are dropped, and so are cycles
     spanning one. Raises ``NoCycles`` when fewer than 2 boundaries remain.
     """
+    from scipy import signal  # on use: scipy.signal costs seconds to import
+
     _check_periods(min_period_s, max_period_s)
     if recording.frames < 4:
         raise NoCycles(f"the recording has {recording.frames} frames, too few for cycles")

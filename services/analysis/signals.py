@@ -14,8 +14,6 @@ from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.signal import butter, sosfiltfilt
 
 # Finite samples taken on each side of a gap for the cubic spline: enough for
 # the spline to follow the local curvature, few enough that distant motion
@@ -167,6 +165,8 @@ def fill_gaps(
                 # Present samples before the gap end at position `cut` in `known`.
                 cut = int(np.searchsorted(known, start))
                 support = known[max(0, cut - CUBIC_SUPPORT) : cut + CUBIC_SUPPORT]
+                from scipy.interpolate import CubicSpline  # on use: a slow import
+
                 spline = CubicSpline(support, x[support, m], axis=0, bc_type="not-a-knot")
                 out[start:stop, m] = spline(targets)
             per_marker[m] += int(stop - start)
@@ -254,6 +254,9 @@ def lowpass(
     if order < 1:
         raise ValueError(f"order must be >= 1, not {order}")
     design = design_cutoff_hz(rate_hz, cutoff_hz, order)
+    # On use: scipy.signal costs seconds to import, and most comparisons never filter.
+    from scipy.signal import butter, sosfiltfilt
+
     sos = butter(order, design, btype="low", fs=rate_hz, output="sos")
     shortest = _min_run(sos)
     out = x.copy()

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 from dtaidistance import dtw as _dtw
 from dtaidistance import dtw_cc as _dtw_cc  # noqa: F401  # fail at import, not slowly, without C
-from scipy.fft import irfft, next_fast_len, rfft
 
 from services.indicators.breakdown import pearson as _pearson
 from services.indicators.errors import NoOverlappingSamples
@@ -105,6 +104,8 @@ def overlap(
 
 def _correlate(f: np.ndarray, g: np.ndarray, nfft: int, lags: np.ndarray) -> np.ndarray:
     """c[..., L] = Σ_i f[..., i] g[..., i + L] at each L in ``lags``, from the rows' rFFTs."""
+    from scipy.fft import irfft  # on use, as in pearson_by_lag
+
     full = irfft(np.conj(f) * g, n=nfft, axis=-1)
     result: np.ndarray = full[..., lags % nfft]
     return result
@@ -133,6 +134,9 @@ def pearson_by_lag(
     recording's whole centred energy Σ x² counts as none, since the FFT's
     rounding is of that order). Lags are limited to those with an overlap.
     """
+    # On use: scipy.fft is a slow import that a frame-by-frame comparison never needs.
+    from scipy.fft import irfft, next_fast_len, rfft
+
     x, y = _check(reference, candidate)
     nx, ny = x.shape[0], y.shape[0]
     limit = math.floor(min(nx, ny) / 2) if max_lag is None else int(max_lag)
