@@ -17,7 +17,7 @@ import httpx
 import psycopg
 import pytest
 
-from tests.e2e.client import DEFAULT_TENANT, keyed_client, make_key, upload
+from tests.e2e.client import keyed_client, make_key, upload
 from tests.e2e.stack import Stack
 
 SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
@@ -31,7 +31,13 @@ FAST_RECOVERY = {
 }
 
 
-def client_of(stack: Stack, tenant: str = DEFAULT_TENANT) -> httpx.Client:
+# The fault tests' own tenant: the shared stack also serves tests/e2e, whose
+# default tenant must find its sample files uploaded first by itself (with its
+# metadata), not deduplicated against an upload of these tests.
+FAULTS_TENANT = "faults"
+
+
+def client_of(stack: Stack, tenant: str = FAULTS_TENANT) -> httpx.Client:
     """A client of ``tenant`` (a new API key of it on every request)."""
     return keyed_client(stack.url, make_key(stack.database_url, tenant), timeout_s=30.0)
 
