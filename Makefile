@@ -77,6 +77,7 @@ bench: $(VENV)/.synced-dev
 	$(BIN)/python benchmarks/bench_dtw.py
 	$(BIN)/python benchmarks/bench_service.py
 	$(BIN)/python benchmarks/bench_batch.py
+	$(BIN)/python benchmarks/bench_cli.py
 
 ## Two synthetic rowing recordings, compared.
 demo: $(VENV)/.synced-runtime

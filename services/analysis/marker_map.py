@@ -57,7 +57,6 @@ from importlib import resources
 from typing import Any, Literal
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from services.analysis.errors import OptionsNotApplicable
 from services.analysis.spatial import RigidTransform, kabsch, remove_centroid_path
@@ -422,6 +421,9 @@ class _Guess:
 def _assign(
     distances: np.ndarray, ref_left: Sequence[int], cand_left: Sequence[int]
 ) -> list[_Guess]:
+    # Imported here: the default comparison (and the CLI's start) never needs scipy.
+    from scipy.optimize import linear_sum_assignment
+
     if not ref_left or not cand_left:
         return []
     sub = distances[np.ix_(ref_left, cand_left)]

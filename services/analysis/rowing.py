@@ -49,7 +49,6 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from scipy import signal
 
 from services.analysis.cycles import (
     MAX_TRUSTED_GAP_S,
@@ -306,6 +305,9 @@ def _smooth(xyz: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     for start, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
         if end - start > MAX_TRUSTED_GAP_S * rate_hz or start == 0 or end == frames:
             untrusted[start:end] = True
+    # Imported here: scipy.signal costs seconds to import, and only rowing needs it.
+    from scipy import signal
+
     nyquist = rate_hz / 2.0
     b, a = signal.butter(2, min(ROWING_CUTOFF_HZ, 0.8 * nyquist) / nyquist)
     if frames > 3 * max(len(a), len(b)):
