@@ -45,6 +45,10 @@ from sqlalchemy import Connection, Engine, Table, func, select
 
 from broker.queue import QUEUES
 from broker.transport import Channel
+
+# Every module that defines a failure of its own, so that _codes finds its class
+# (subclasses exist only once imported): the rowing layer's.
+from services.analysis import rowing as _rowing  # noqa: F401
 from services.comparison_runs import INTERNAL_ERROR
 from services.db.models import COMPARISON_STATUSES, ComparisonResultRow, ComparisonRow
 from services.erasure import RECORDING_DELETED

@@ -25,7 +25,10 @@ SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
 # Small limits, so that recovering a dead worker's comparison takes seconds.
 FAST_RECOVERY = {
     "C3DSIM_TASK_TIME_LIMIT_S": "20",
-    "C3DSIM_VISIBILITY_TIMEOUT_S": "60",
+    # Past the test's own span: only the sweeper may bring a killed worker's
+    # comparison back. At 60 s, a new worker slow to start on a loaded machine
+    # also got the old message redelivered and ran it a third time.
+    "C3DSIM_VISIBILITY_TIMEOUT_S": "240",
     "C3DSIM_SWEEP_INTERVAL_S": "0.5",
     "C3DSIM_STUCK_QUEUED_AFTER_S": "2",
 }

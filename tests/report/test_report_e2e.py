@@ -265,14 +265,17 @@ def test_a_comparison_without_a_result_is_409_naming_its_status(
             queued_id = queued.id
     finally:
         engine.dispose()
-    # Failed: a low-pass cutoff above the 50 Hz Nyquist frequency is refused when run.
+    # Failed: every marker weighed 0 leaves the run nothing to compare (a cutoff over
+    # Nyquist, used here before, is now refused when the comparison is requested).
+    labels = [entry["label"] for entry in rowing["result"]["per_marker"]]
     failed = _compare(
         api,
         rowing["reference_id"],
         rowing["candidate_id"],
-        {"preprocess": {"lowpass": {"cutoff_hz": 80}}},
+        {"markers": {"weights": dict.fromkeys(labels, 0.0)}},
     )
     assert failed["status"] == "failed", failed
+    assert failed["error"]["code"] == "options_not_applicable", failed
     for comparison_id, status in ((queued_id, "queued"), (failed["id"], "failed")):
         for path in ("report", "markers.csv"):
             response = api.get(f"/v1/comparisons/{comparison_id}/{path}")
