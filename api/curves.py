@@ -38,10 +38,20 @@ class DtwPathPoints(BaseModel):
     candidate_frames: list[int]
 
 
+class RowingStrokeValues(BaseModel):
+    reference: dict[str, list[float | None]] = Field(
+        description="column (rate_spm, drive_s, length_mm, legs_pct...) -> one value per stroke"
+    )
+    candidate: dict[str, list[float | None]]
+
+
 class CurvesOut(BaseModel):
     labels: list[str] = Field(description="the markers, in the result's per_marker order")
     mean_cycle: MeanCycles | None = Field(description="mm, after spatial alignment")
     dtw_path: DtwPathPoints | None = Field(description="frames from each window's first")
+    rowing_strokes: RowingStrokeValues | None = Field(
+        default=None, description="rowing: each stroke's values; frames as compared"
+    )
 
 
 def _load(services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID) -> Curves:
@@ -68,8 +78,9 @@ def _load(services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID)
     response_model=CurvesOut,
     summary="A comparison's curves: mean cycles and DTW path",
     description="What the result leaves out: each recording's mean cycle per marker (cycles "
-    "mode) and the DTW path's frame pairs (time mode `dtw`). `format=npz` sends the stored "
-    "float32 arrays as a NumPy `.npz` (`numpy.load(..., allow_pickle=False)`). 404 when the "
+    "mode), the DTW path's frame pairs (time mode `dtw`) and each rowing stroke's values "
+    "(`rowing`). `format=npz` sends the stored float32 (rowing: float64) "
+    "arrays as a NumPy `.npz` (`numpy.load(..., allow_pickle=False)`). 404 when the "
     "comparison has no result or its result has no curves (the result's `curves` says which).",
     responses={
         200: {"content": {NPZ_MEDIA_TYPE: {}}},

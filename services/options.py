@@ -2,10 +2,11 @@
 
 Schema 2 (the current one) drives the whole analysis: preprocessing, the
 markers and time windows compared, alignment in time (lag or DTW) or by
-cycles, alignment in space. Its defaults are the paper's frame-by-frame
-comparison, so a comparison made with ``{}`` reproduces the paper's numbers.
+cycles or rowing strokes, alignment in space. Its defaults are the paper's
+frame-by-frame comparison of the markers, model points (segment frames, centre
+of mass) set aside, so ``{}`` gives the paper's numbers on files without them.
 Schema 1 (``{"schema_version": 1, "method": "frame_by_frame"}``) is still
-accepted; it means exactly the paper (no resampling either).
+accepted; it means exactly the paper (no resampling, every point kept).
 """
 
 from __future__ import annotations
@@ -116,6 +117,11 @@ class MarkerOptions(_Options):
     weights: dict[_LabelKey, Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]] = (
         Field(default_factory=dict, max_length=1000, json_schema_extra=_LABEL_KEYS)
     )
+    # Pair markers whose labels differ (name, synonym, then trajectory); map entries win.
+    auto_map: bool = False
+    # Segment frames and centre-of-mass points are model output, not markers
+    # (services.analysis.model_points): set aside unless asked to keep them.
+    model_points: Literal["set_aside", "keep"] = "set_aside"
 
     @field_validator("map")
     @classmethod
@@ -124,6 +130,12 @@ class MarkerOptions(_Options):
         if len(set(targets)) != len(targets):
             raise ValueError("two reference labels are mapped to the same candidate label")
         return mapping
+
+
+class RowingOptions(_Options):
+    # The reference's handle label (mapped for the candidate); None: the one label
+    # saying "handle" in each recording.
+    handle: _Label | None = None
 
 
 class WindowOptions(_Options):
@@ -168,6 +180,8 @@ class ComparisonOptionsV2(_Options):
     time: TimeOptions = TimeOptions()
     cycles: CycleOptions = CycleOptions()
     space: SpaceOptions = SpaceOptions()
+    # Declared after time and cycles: its validator reads them.
+    rowing: RowingOptions | None = None
 
     @field_validator("cycles")
     @classmethod
@@ -180,6 +194,27 @@ class ComparisonOptionsV2(_Options):
             )
         return cycles
 
+    @field_validator("rowing")
+    @classmethod
+    def _rowing_gives_the_cycles(
+        cls, rowing: RowingOptions | None, info: ValidationInfo
+    ) -> RowingOptions | None:
+        if rowing is None:
+            return rowing
+        cycles, time = info.data.get("cycles"), info.data.get("time")
+        # The strokes are the cycles (catch to catch, whatever the lab axes);
+        # cycles.points and cycles.pairing still say how they are compared.
+        if cycles is not None and cycles.mode != "none":
+            raise ValueError(
+                f"rowing finds the cycles (its strokes): cycles.mode must be 'none', "
+                f"not {cycles.mode!r}"
+            )
+        if time is not None and time.mode != "none":
+            raise ValueError(
+                f"rowing compares stroke by stroke: time.mode must be 'none', not {time.mode!r}"
+            )
+        return rowing
+
 
 ComparisonOptions = ComparisonOptionsV2
 CURRENT_SCHEMA_VERSION = 2
@@ -191,8 +226,12 @@ def parse_options(raw: dict[str, Any] | None) -> ComparisonOptionsV2:
     try:
         if _is_v1(raw):
             ComparisonOptionsV1.model_validate(raw)
-            # Schema 1 was the paper exactly: frames index by index, whatever the rates.
-            return ComparisonOptionsV2(preprocess=PreprocessOptions(resample=False))
+            # Schema 1 was the paper exactly: frames index by index, whatever the
+            # rates, and every point of POINT that is a position, model output included.
+            return ComparisonOptionsV2(
+                preprocess=PreprocessOptions(resample=False),
+                markers=MarkerOptions(model_points="keep"),
+            )
         return ComparisonOptionsV2.model_validate(raw)
     except ValidationError as exc:
         raise InvalidOptions([_field_error(e) for e in exc.errors()]) from None

@@ -1,12 +1,20 @@
 """``analyse``: a comparison driven by its options, from two recordings to its typed result.
 
-The steps, in order (each is off unless its option is set, but resampling):
+The steps, in order (each is off unless its option is set, but resampling and
+setting model points aside):
 
+0. model points (segment frames, centre of mass: ``services.analysis.model_points``)
+   are set aside from each recording, unless ``markers.model_points`` is "keep";
 1. windows: each recording is cut to its own ``[start_s, end_s]``;
 2. resampling: the candidate is brought to the reference's rate when the two differ;
 3. gap filling and low-pass filtering, of each recording separately;
+   then, with ``markers.auto_map``, the markers are paired across differing
+   labels (``services.analysis.marker_map``), and that map stands for
+   ``markers.map`` in every later step;
 4. cycles are found in each recording (on the whole recording, not only the
-   markers compared), from its events or from one marker's main axis;
+   markers compared), from its events or from one marker's main axis; with
+   ``rowing``, the strokes are the cycles (catch to catch, along each
+   recording's own drive axis: ``services.analysis.rowing``);
 5. markers are paired (label map, subset), then the two are put in the same
    time: index by index (the paper), at the lag of best correlation, along a
    DTW path, or cycle by cycle, each cycle time-normalised;
@@ -19,9 +27,9 @@ The steps, in order (each is off unless its option is set, but resampling):
    their paired columns, frame by frame; over the aligned stacks otherwise;
    then per cycle from the same call's per-cycle sums.
 
-With default options every step is the identity and the result's paper
-indicators, warnings and breakdowns are those of ``compare`` (the same sums),
-to the result's 12 significant digits. The result is a
+With default options every step but 0 is the identity and the result's paper
+indicators, warnings and breakdowns are those of ``compare`` (the same sums)
+over the markers kept, to the result's 12 significant digits. The result is a
 ``services.results.model.ComparisonResult``; the bulky arrays (mean cycles,
 the DTW path) are ``services.results.curves.Curves`` beside it.
 """
@@ -39,6 +47,14 @@ from services.analysis import cycles as cycle_detection
 from services.analysis import measures, signals, spatial, timing
 from services.analysis.assemble import indicator_sections, set_aside_section
 from services.analysis.errors import OptionsNotApplicable
+from services.analysis.marker_map import CONFIDENCE_THRESHOLD, MarkerMapping, auto_map_recordings
+from services.analysis.model_points import without_model_points
+from services.analysis.rowing import (
+    RowingMetrics,
+    rowing_difference,
+    rowing_from_recording,
+    stroke_cycles,
+)
 from services.analysis.selection import (
     Window,
     apply_window,
@@ -47,7 +63,7 @@ from services.analysis.selection import (
     select_markers,
     weights_for,
 )
-from services.c3d.recording import Recording
+from services.c3d.recording import Recording, SetAsidePoint
 from services.indicators.comparison import (
     coverage_warnings,
     frame_warnings,
@@ -58,14 +74,16 @@ from services.indicators.errors import NoOverlappingSamples
 from services.indicators.kernel import MarkerSums, marker_sums
 from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
-from services.results.curves import Curves
+from services.results.curves import STROKE_COLUMNS, Curves
 from services.results.model import ComparisonResult
 from services.results.rounding import significant, significant_one
 
 # paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
 # result schema 1. c3dsim-3: one kernel for every indicator, result schema 2
 # (compact, reasons as codes, curves beside it), numbers to 12 digits.
-ALGORITHM_VERSION: Final = "c3dsim-3"
+# c3dsim-4: model points set aside by default (``{}`` compares fewer points of
+# Vicon files with Plug-in Gait output), rowing strokes and marker auto-mapping.
+ALGORITHM_VERSION: Final = "c3dsim-4"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -85,9 +103,16 @@ class _Prepared:
 
 
 def is_paper(options: ComparisonOptionsV2, reference: Recording, candidate: Recording) -> bool:
-    """Whether these options leave the two recordings exactly as the paper compares them."""
+    """Whether these options leave the two recordings exactly as the paper compares them.
+
+    ``markers.model_points`` is not looked at: model points are set aside (or
+    kept) before this question is asked, and the paper compares what is left.
+    """
     paper = ComparisonOptionsV2()
-    rest_default = options.model_copy(update={"preprocess": paper.preprocess}) == paper
+    markers = options.markers.model_copy(update={"model_points": paper.markers.model_points})
+    rest_default = (
+        options.model_copy(update={"preprocess": paper.preprocess, "markers": markers}) == paper
+    )
     no_filters = options.preprocess.fill_gaps is None and options.preprocess.lowpass is None
     same_rate = math.isclose(reference.rate_hz, candidate.rate_hz, rel_tol=1e-9)
     return rest_default and no_filters and (same_rate or not options.preprocess.resample)
@@ -105,20 +130,40 @@ def analyse_with_curves(
 ) -> Analysis:
     """The comparison's result and its curves.
 
-    Raises ``NothingToCompare`` (including ``OptionsNotApplicable`` and
-    ``cycles.NoCycles``) when these recordings cannot be compared so.
+    Raises ``NothingToCompare`` (including ``OptionsNotApplicable``,
+    ``cycles.NoCycles`` and ``rowing.RowingNotApplicable``) when these
+    recordings cannot be compared so.
     """
+    model_points = None
+    if options.markers.model_points == "set_aside":
+        reference, ref_points = _without_model_points(reference)
+        candidate, cand_points = _without_model_points(candidate)
+        model_points = {"reference": ref_points, "candidate": cand_points}
     if is_paper(options, reference, candidate):
-        return Analysis(_paper(reference, candidate, options), None)
+        return Analysis(_paper(reference, candidate, options, model_points), None)
 
     ref = _prepare(reference, options, "reference", None)
     cand = _prepare(candidate, options, "candidate", reference.rate_hz)
     rate = ref.recording.rate_hz if options.preprocess.resample else math.nan
 
     notes: list[str] = []
+    # ``working``: the options as the steps below apply them (the auto-map's pairs
+    # as the marker map); the result keeps the options as they were given.
+    working = options
+    mapping = None
+    if options.markers.auto_map:
+        mapping = auto_map_recordings(ref.recording, cand.recording, options.markers.map)
+        markers = options.markers.model_copy(update={"map": mapping.as_map()})
+        working = options.model_copy(update={"markers": markers})
+        notes += mapping.warnings
+
     detections = None
-    if options.cycles.mode != "none":
-        found = _detect(ref.recording, options, options.cycles.marker)
+    strokes = None
+    if options.rowing is not None:
+        strokes = _strokes(ref.recording, cand.recording, working)
+        detections = (stroke_cycles(strokes[0]), stroke_cycles(strokes[1]))
+    elif options.cycles.mode != "none":
+        found = _detect(ref.recording, working, options.cycles.marker)
         # The candidate follows the reference's choices, even automatic ones: a
         # side (events' context) or a heel chosen in each recording separately may
         # be the left in one and the right in the other, half a cycle apart.
@@ -128,8 +173,8 @@ def analyse_with_curves(
             found,
             _detect(
                 cand.recording,
-                options,
-                _candidate_marker(options, marker),
+                working,
+                _candidate_marker(working, marker),
                 context=None if context is None else str(context),
             ),
         )
@@ -146,7 +191,7 @@ def analyse_with_curves(
                 "the same instant."
             )
 
-    selection = select_markers(ref.recording, cand.recording, options.markers)
+    selection = select_markers(ref.recording, cand.recording, working.markers)
     pairs = pair_markers(selection.reference, selection.candidate)
     weights = weights_for(
         [selection.reference.match_keys[int(c)] for c in pairs.reference_columns],
@@ -183,6 +228,8 @@ def analyse_with_curves(
             labels=pairs.labels,
             mean_cycle_reference=_nanmean(ref_stack).astype(np.float32),
             mean_cycle_candidate=_nanmean(cand_stack).astype(np.float32),
+            rowing_strokes_reference=None if strokes is None else _stroke_table(strokes[0]),
+            rowing_strokes_candidate=None if strokes is None else _stroke_table(strokes[1]),
         )
     elif path is not None:
         curves = Curves(labels=pairs.labels, dtw_path=path.astype(np.int32))
@@ -199,14 +246,93 @@ def analyse_with_curves(
             },
             "alignment": {"time": time_section, "space": space_section},
             "cycles": cycles,
+            "rowing": None if strokes is None else _rowing_section(*strokes),
+            "markers": None if mapping is None else _pairing_section(mapping),
+            "model_points_set_aside": model_points,
             "curves": None if curves is None else curves.info(),
         }
     )
     return Analysis(result, curves)
 
 
-def _paper(
+def _without_model_points(recording: Recording) -> tuple[Recording, int]:
+    """The recording without its model points (listed as set aside), and how many left."""
+    kept, points = without_model_points(recording)
+    if not points:
+        return recording, 0
+    aside = tuple(SetAsidePoint(p.label, "model_point") for p in points)
+    return dataclasses.replace(kept, set_aside=kept.set_aside + aside), len(points)
+
+
+def _strokes(
     reference: Recording, candidate: Recording, options: ComparisonOptionsV2
+) -> tuple[RowingMetrics, RowingMetrics]:
+    """Each recording's strokes; the candidate's handle is the reference's, mapped."""
+    assert options.rowing is not None
+    handle = options.rowing.handle
+    ref_strokes = rowing_from_recording(reference, handle)
+    mapping = options.markers.map
+    # The reference's handle as named in the options or as found by its label;
+    # a candidate marker mapped to it is its handle there, else it finds its own.
+    cand_handle = mapping.get(handle) if handle is not None else None
+    cand_handle = cand_handle or mapping.get(ref_strokes.handle) or handle
+    return ref_strokes, rowing_from_recording(candidate, cand_handle)
+
+
+def _stroke_table(metrics: RowingMetrics) -> np.ndarray:
+    """``(strokes, len(STROKE_COLUMNS))`` float64 of each stroke's values, NaN = not measured."""
+    rows = [stroke.to_dict() for stroke in metrics.per_stroke]
+    return np.array(
+        [[math.nan if row[c] is None else float(row[c]) for c in STROKE_COLUMNS] for row in rows],
+        dtype=np.float64,
+    ).reshape(len(rows), len(STROKE_COLUMNS))
+
+
+def _rowing_section(reference: RowingMetrics, candidate: RowingMetrics) -> dict[str, Any]:
+    """Each side's summary (its strokes go to the curves) and candidate minus reference."""
+
+    def side(metrics: RowingMetrics) -> Any:
+        found = metrics.to_dict()
+        del found["per_stroke"]
+        return _rounded(found)
+
+    return {
+        "reference": side(reference),
+        "candidate": side(candidate),
+        "difference": _rounded(rowing_difference(reference, candidate)),
+    }
+
+
+def _rounded(value: Any) -> Any:
+    """Floats of a JSON-ready structure to the result's 12 digits, NaN as None."""
+    if isinstance(value, dict):
+        return {key: _rounded(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_rounded(item) for item in value]
+    if isinstance(value, float):
+        return significant_one(value)
+    return value
+
+
+def _pairing_section(mapping: MarkerMapping) -> dict[str, Any]:
+    found = mapping.to_dict()
+    return {
+        "pairs": _rounded(found["pairs"]),
+        "ambiguous": _rounded(found["ambiguous"]),
+        "unpaired": {
+            "reference": found["unpaired_reference"],
+            "candidate": found["unpaired_candidate"],
+        },
+        "confidence_threshold": CONFIDENCE_THRESHOLD,
+        "warnings": found["warnings"],
+    }
+
+
+def _paper(
+    reference: Recording,
+    candidate: Recording,
+    options: ComparisonOptionsV2,
+    model_points: dict[str, int] | None,
 ) -> ComparisonResult:
     """The paper's frame-by-frame comparison: the kernel over the recordings' own arrays."""
     pairs = pair_markers(reference, candidate)
@@ -227,6 +353,7 @@ def _paper(
             "warnings": warnings,
             "options": options,
             "alignment": {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}},
+            "model_points_set_aside": model_points,
         }
     )
 
@@ -591,7 +718,7 @@ def _warnings(ref: _Prepared, cand: _Prepared, options: ComparisonOptionsV2) -> 
             f"The point rates differ (reference {ref_rate:g} Hz, candidate {cand_rate:g} Hz) and "
             "preprocess.resample is off: frames are compared index by index, not at equal times."
         )
-    if options.time.mode == "none" and options.cycles.mode == "none":
+    if options.time.mode == "none" and options.cycles.mode == "none" and options.rowing is None:
         n_ref, n_cand = ref.recording.frames, cand.recording.frames
         if n_ref != n_cand:
             longer = "reference" if n_ref > n_cand else "candidate"

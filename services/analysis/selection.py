@@ -180,10 +180,17 @@ def unknown_labels(
         check(f"markers.subset.{index}", label, ref_known, "reference")
     for label in markers.weights:
         check(f"markers.weights.{label}", label, ref_known, "reference")
+    named: list[tuple[str, str]] = []
     marker = options.cycles.marker
     if options.cycles.mode in ("marker", "auto") and marker is not None:
-        check("cycles.marker", marker, ref_known, "reference")
-        check("cycles.marker", markers.map.get(marker, marker), cand_known, "candidate")
+        named.append(("cycles.marker", marker))
+    if options.rowing is not None and options.rowing.handle is not None:
+        named.append(("rowing.handle", options.rowing.handle))
+    for field, label in named:
+        check(field, label, ref_known, "reference")
+        # Under auto_map the candidate's name for it is known only once paired.
+        if label in markers.map or not markers.auto_map:
+            check(field, markers.map.get(label, label), cand_known, "candidate")
     return problems
 
 

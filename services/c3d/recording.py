@@ -20,7 +20,15 @@ from typing import Any, Literal
 import numpy as np
 
 SetAsideReason = Literal[
-    "angle", "force", "moment", "power", "scalar", "reaction", "modeled_marker", "unlabelled"
+    "angle",
+    "force",
+    "moment",
+    "power",
+    "scalar",
+    "reaction",
+    "modeled_marker",
+    "unlabelled",
+    "model_point",  # a segment frame or centre of mass among the markers (the analysis' choice)
 ]
 
 

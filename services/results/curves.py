@@ -1,9 +1,10 @@
 """The curves of a comparison: the bulky arrays kept out of the result JSON.
 
 Each recording's mean cycle per marker (cycles mode, after spatial alignment:
-what was compared) and the full DTW path. Stored once per result as an
-``.npz`` (``numpy.savez``, no pickles; float32 coordinates, plenty for
-0.01 mm) under ``curves_key(comparison_id, algorithm_version)``; served by
+what was compared), the full DTW path, and each rowing stroke's own values.
+Stored once per result as an ``.npz`` (``numpy.savez``, no pickles; float32
+coordinates, plenty for 0.01 mm; the strokes' few numbers as float64) under
+``curves_key(comparison_id, algorithm_version)``; served by
 ``GET /v1/comparisons/{id}/curves`` as JSON, or as the stored bytes with
 ``?format=npz``.
 """
@@ -11,6 +12,7 @@ what was compared) and the full DTW path. Stored once per result as an
 from __future__ import annotations
 
 import io
+import math
 import uuid
 from dataclasses import dataclass
 from typing import Any, Final
@@ -20,6 +22,22 @@ import numpy as np
 from services.results.model import CurvesInfo
 
 FORMAT_VERSION: Final = 1
+# The columns of ``rowing_strokes_*`` (``services.analysis.rowing.Stroke``): frames
+# index the recording as compared (after its window and resampling).
+STROKE_COLUMNS: Final = (
+    "catch_frame",
+    "finish_frame",
+    "next_catch_frame",
+    "rate_spm",
+    "drive_s",
+    "recovery_s",
+    "drive_recovery_ratio",
+    "length_mm",
+    "handle_peak_speed_m_s",
+    "legs_pct",
+    "trunk_pct",
+    "arms_pct",
+)
 CURVES_PREFIX: Final = "curves/"
 _JSON_DECIMALS: Final = 2  # mm: the float32 blob holds 0.01 mm at a few metres
 
@@ -37,20 +55,29 @@ def curves_key(comparison_id: uuid.UUID, algorithm_version: str) -> str:
 class Curves:
     """``mean_cycle_*``: ``(points, M, 3)`` float32 mm, NaN = no cycle had the sample,
     markers as ``labels`` (the result's ``per_marker`` order); ``dtw_path``: ``(L, 2)``
-    int32, (reference frame, candidate frame) pairs from the windows' first frames."""
+    int32, (reference frame, candidate frame) pairs from the windows' first frames;
+    ``rowing_strokes_*``: ``(strokes, len(STROKE_COLUMNS))`` float64, NaN = not measured."""
 
     labels: tuple[str, ...]
     mean_cycle_reference: np.ndarray | None = None
     mean_cycle_candidate: np.ndarray | None = None
     dtw_path: np.ndarray | None = None
+    rowing_strokes_reference: np.ndarray | None = None
+    rowing_strokes_candidate: np.ndarray | None = None
 
     @property
     def empty(self) -> bool:
-        return self.mean_cycle_reference is None and self.dtw_path is None
+        return (
+            self.mean_cycle_reference is None
+            and self.dtw_path is None
+            and self.rowing_strokes_reference is None
+        )
 
     def info(self) -> CurvesInfo:
         return CurvesInfo(
-            mean_cycle=self.mean_cycle_reference is not None, dtw_path=self.dtw_path is not None
+            mean_cycle=self.mean_cycle_reference is not None,
+            dtw_path=self.dtw_path is not None,
+            rowing_strokes=self.rowing_strokes_reference is not None,
         )
 
     def to_bytes(self) -> bytes:
@@ -63,6 +90,10 @@ class Curves:
             arrays["mean_cycle_candidate"] = self.mean_cycle_candidate.astype(np.float32)
         if self.dtw_path is not None:
             arrays["dtw_path"] = self.dtw_path.astype(np.int32)
+        if self.rowing_strokes_reference is not None and self.rowing_strokes_candidate is not None:
+            # float64: a handful of numbers per stroke, kept as computed.
+            arrays["rowing_strokes_reference"] = self.rowing_strokes_reference.astype(np.float64)
+            arrays["rowing_strokes_candidate"] = self.rowing_strokes_candidate.astype(np.float64)
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]
         return buffer.getvalue()
@@ -84,6 +115,12 @@ class Curves:
                     if "mean_cycle_candidate" in names
                     else None,
                     dtw_path=found["dtw_path"] if "dtw_path" in names else None,
+                    rowing_strokes_reference=found["rowing_strokes_reference"]
+                    if "rowing_strokes_reference" in names
+                    else None,
+                    rowing_strokes_candidate=found["rowing_strokes_candidate"]
+                    if "rowing_strokes_candidate" in names
+                    else None,
                 )
         except (OSError, KeyError, ValueError) as exc:
             if isinstance(exc, CurvesFormatError):
@@ -99,7 +136,12 @@ class Curves:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON form served by the curves endpoint (coordinates to 0.01 mm, NaN as null)."""
-        found: dict[str, Any] = {"labels": list(self.labels), "mean_cycle": None, "dtw_path": None}
+        found: dict[str, Any] = {
+            "labels": list(self.labels),
+            "mean_cycle": None,
+            "dtw_path": None,
+            "rowing_strokes": None,
+        }
         if self.mean_cycle_reference is not None and self.mean_cycle_candidate is not None:
             found["mean_cycle"] = {
                 "points": int(self.mean_cycle_reference.shape[0]),
@@ -111,7 +153,29 @@ class Curves:
                 "reference_frames": self.dtw_path[:, 0].tolist(),
                 "candidate_frames": self.dtw_path[:, 1].tolist(),
             }
+        if self.rowing_strokes_reference is not None and self.rowing_strokes_candidate is not None:
+            found["rowing_strokes"] = {
+                "reference": _by_column(self.rowing_strokes_reference),
+                "candidate": _by_column(self.rowing_strokes_candidate),
+            }
         return found
+
+    def strokes(self, role: str) -> dict[str, list[float | None]] | None:
+        """One recording's rowing strokes, column name -> one value per stroke, or None."""
+        table = (
+            self.rowing_strokes_reference
+            if role == "reference"
+            else (self.rowing_strokes_candidate)
+        )
+        return None if table is None else _by_column(table)
+
+
+def _by_column(table: np.ndarray) -> dict[str, list[float | None]]:
+    values = np.asarray(table, dtype=np.float64).reshape(-1, len(STROKE_COLUMNS))
+    return {
+        name: [float(v) if math.isfinite(v) else None for v in values[:, k]]
+        for k, name in enumerate(STROKE_COLUMNS)
+    }
 
 
 def _by_label(stack: np.ndarray, labels: tuple[str, ...]) -> dict[str, list[list[float | None]]]:

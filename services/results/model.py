@@ -390,11 +390,107 @@ class CyclesResult(_Model):
     least_similar: int | None = None
 
 
+class MeanSD(_Model):
+    """Mean and SD (``ddof=1``; 0 for one stroke) over the strokes."""
+
+    mean: Num = None
+    sd: Num = None
+
+
+class StrokeSequence(_Model):
+    """When each part's speed along the drive axis peaks, % of the drive (0 catch, 100 finish)."""
+
+    legs_pct: Num = None
+    trunk_pct: Num = None
+    arms_pct: Num = None
+
+
+class StrokeConsistency(_Model):
+    """Stroke-to-stroke coefficients of variation (SD / mean)."""
+
+    stroke_length_cv: Num = None
+    drive_s_cv: Num = None
+
+
+class RowingBodyMarkers(_Model):
+    """The labels each part was measured from (empty: not found)."""
+
+    seat: list[str]
+    hip: list[str]
+    shoulder: list[str]
+    feet: list[str]
+
+
+class RowingStrokes(_Model):
+    """One recording's strokes as a coach reads them (``services.analysis.rowing``).
+
+    Each stroke's own values are in the curves (``rowing_strokes``).
+    """
+
+    handle: str
+    drive_axis: list[float] = Field(description="unit vector, lab frame, catch -> finish")
+    catch_side: Literal["feet", "seat"] = Field(description="what told the catch from the finish")
+    body_markers: RowingBodyMarkers
+    strokes: int
+    stroke_rate_spm: MeanSD
+    drive_s: MeanSD
+    recovery_s: MeanSD
+    drive_recovery_ratio: MeanSD = Field(description="drive time over recovery time")
+    stroke_length_mm: MeanSD
+    handle_peak_speed_m_s: MeanSD
+    sequence: StrokeSequence = Field(description="means over the strokes that measured each part")
+    consistency: StrokeConsistency
+
+
+class RowingDifference(_Model):
+    """Candidate minus reference, for each mean (null where either is null)."""
+
+    strokes: int
+    stroke_rate_spm: Num = None
+    drive_s: Num = None
+    recovery_s: Num = None
+    drive_recovery_ratio: Num = None
+    stroke_length_mm: Num = None
+    handle_peak_speed_m_s: Num = None
+    sequence: StrokeSequence
+    consistency: StrokeConsistency
+
+
+class RowingResult(_Model):
+    reference: RowingStrokes
+    candidate: RowingStrokes
+    difference: RowingDifference
+
+
+PairedBy = Literal["map", "label", "name", "synonym", "trajectory"]
+
+
+class MarkerPair(_Model):
+    reference: str
+    candidate: str
+    by: PairedBy
+    confidence: float = Field(description="1 for map, label, name and synonym pairs")
+    distance_mm: Num = Field(default=None, description="trajectory pairs: RMS distance")
+
+
+class MarkerPairing(_Model):
+    """How ``markers.auto_map`` paired the markers (``services.analysis.marker_map``)."""
+
+    pairs: list[MarkerPair]
+    ambiguous: list[MarkerPair] = Field(
+        default_factory=list, description="best trajectory guesses left out (each warned of)"
+    )
+    unpaired: Sides[list[str]]
+    confidence_threshold: float
+    warnings: list[str] = Field(default_factory=list)
+
+
 class CurvesInfo(_Model):
     """What the curves blob holds (``GET /v1/comparisons/{id}/curves``)."""
 
     mean_cycle: bool = Field(default=False, description="each recording's mean cycle per marker")
     dtw_path: bool = Field(default=False, description="the DTW path's frame pairs")
+    rowing_strokes: bool = Field(default=False, description="each rowing stroke's own values")
 
 
 class ComparisonResult(_Model):
@@ -415,8 +511,14 @@ class ComparisonResult(_Model):
     anticorrelated: bool
     unmatched: Sides[list[str]]
     set_aside: Sides[dict[str, list[str]]] = Field(
-        description="labels set aside, by reason (angle, force, unlabelled...)"
+        description="labels set aside, by reason (angle, force, unlabelled, model_point...)"
     )
+    model_points_set_aside: Sides[int] | None = Field(
+        default=None,
+        description="points set aside as model output (segment frames, centre of mass); "
+        "null: markers.model_points 'keep'",
+    )
+    markers: MarkerPairing | None = Field(default=None, description="null: no markers.auto_map")
     reference: RecordingFacts
     candidate: RecordingFacts
     warnings: list[str] = Field(default_factory=list)
@@ -425,6 +527,7 @@ class ComparisonResult(_Model):
     window: Sides[WindowFrames] | None = None
     alignment: Alignment = Alignment()
     cycles: CyclesResult | None = None
+    rowing: RowingResult | None = None
     curves: CurvesInfo | None = Field(
         default=None, description="null: this comparison stored no curves"
     )
