@@ -16,6 +16,9 @@ def test_no_options_are_the_paper_frame_by_frame_comparison() -> None:
     assert (options.time.mode, options.cycles.mode, options.space.mode) == ("none",) * 3
     assert options.preprocess.fill_gaps is None and options.preprocess.lowpass is None
     assert validate_options({})["schema_version"] == 2
+    # ... of the markers: model points are set aside, nothing is paired by guess.
+    assert options.markers.model_points == "set_aside"
+    assert options.markers.auto_map is False and options.rowing is None
 
 
 @pytest.mark.parametrize("raw", [{"schema_version": 1}, {"method": "frame_by_frame"}])
@@ -23,6 +26,8 @@ def test_schema_1_is_stored_as_sent_and_runs_as_the_exact_paper(raw: dict[str, A
     assert validate_options(raw) == {"schema_version": 1, "method": "frame_by_frame"}
     # The paper compared frames index by index whatever the rates: no resampling.
     assert parse_options(raw).preprocess.resample is False
+    # ... and every point that is a position, model output included.
+    assert parse_options(raw).markers.model_points == "keep"
 
 
 @pytest.mark.parametrize(
@@ -42,6 +47,12 @@ def test_schema_1_is_stored_as_sent_and_runs_as_the_exact_paper(raw: dict[str, A
         ({"window": {"candidate": {"start_s": 2, "end_s": 1}}}, "window.candidate"),
         ({"space": {"mode": "rigid", "scale": True}}, "space.scale"),
         ({"schema_version": 3}, "schema_version"),
+        ({"markers": {"model_points": "drop"}}, "markers.model_points"),
+        ({"markers": {"auto_map": "maybe"}}, "markers.auto_map"),
+        ({"rowing": {"handle": ""}}, "rowing.handle"),
+        ({"rowing": {"oar": "OAR"}}, "rowing.oar"),
+        ({"rowing": {}, "cycles": {"mode": "marker"}}, "rowing"),
+        ({"rowing": {}, "time": {"mode": "dtw"}}, "rowing"),
     ],
 )
 def test_a_bad_value_is_refused_naming_it(raw: dict[str, Any], field: str) -> None:
@@ -60,3 +71,23 @@ def test_validated_options_round_trip_unchanged() -> None:
     stored = validate_options(raw)
     assert validate_options(stored) == stored
     assert parse_options(stored).cycles.marker == "RHEE"
+
+
+def test_rowing_takes_the_cycles_points_and_pairing_and_its_handle() -> None:
+    raw = {
+        "rowing": {"handle": "HANDLE"},
+        "cycles": {"points": 51, "pairing": "index"},
+        "markers": {"auto_map": True, "model_points": "keep"},
+    }
+    stored = validate_options(raw)
+    assert stored["rowing"] == {"handle": "HANDLE"}
+    assert validate_options(stored) == stored
+    options = parse_options(stored)
+    assert options.rowing is not None and options.rowing.handle == "HANDLE"
+    assert (options.cycles.mode, options.cycles.points, options.cycles.pairing) == (
+        "none",
+        51,
+        "index",
+    )
+    found = parse_options({"rowing": {}}).rowing
+    assert found == parse_options({"rowing": {"handle": None}}).rowing

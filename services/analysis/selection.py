@@ -134,6 +134,13 @@ def weights_for(keys: Sequence[str], weights: dict[str, float]) -> np.ndarray | 
 
 def _require(recording: Recording, label: str, role: str, option: str) -> int:
     column = find_marker(recording, label)
+    key = match_keys([label])[0]
+    aside = [p for p in recording.set_aside if p.reason == "model_point"]
+    if column is None and any(label == p.label or key == match_keys([p.label])[0] for p in aside):
+        raise OptionsNotApplicable(
+            f"{option} names {label!r}, which the {role} holds as a model point (a segment "
+            "frame or centre of mass), set aside; markers.model_points 'keep' compares it."
+        )
     if column is None:
         raise OptionsNotApplicable(
             f"{option} names {label!r}, which the {role} does not have; its markers are "

@@ -1,9 +1,9 @@
 """The result as served: its size, its digits, its curves, and results stored by older versions.
 
 The 52-marker gait pair of issue 10 (S4-AMGait03 against S4-AMGait07), through
-the real stack: the bytes the API sends for a finished comparison, with the
-default options and with cycles, against the budget of 0.75 KB (1.1 KB with
-cycles) per compared marker plus 5 KB.
+the real stack: the bytes the API sends for a finished comparison, its model
+points kept (all 52 compared, as the paper did), frame by frame and with cycles,
+against the budget of 0.75 KB (1.1 KB with cycles) per compared marker plus 5 KB.
 """
 
 from __future__ import annotations
@@ -34,7 +34,10 @@ pytestmark = pytest.mark.timeout(180)
 
 GAIT = "c3d-parser/tests/data/Sydney/dynamic"
 KB = 1000  # bytes: the budget's kilobyte, the stricter of the two readings
-CYCLES = {"cycles": {"mode": "auto"}}
+# Model points kept: the pair's 52 points (36 of them Plug-in Gait segment
+# frames, set aside by default since c3dsim-4) are what these tests measure.
+KEEP = {"markers": {"model_points": "keep"}}
+CYCLES = {"cycles": {"mode": "auto"}, **KEEP}
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +68,7 @@ def _finished(api: httpx.Client, ids: tuple[str, str], options: dict[str, Any]) 
 
 @pytest.fixture(scope="module")
 def default_id(api: httpx.Client, gait_ids: tuple[str, str]) -> str:
-    return _finished(api, gait_ids, {})
+    return _finished(api, gait_ids, KEEP)
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +149,16 @@ def test_the_cli_prints_the_result_the_api_serves(
     api: httpx.Client, default_id: str, gait_files: tuple[Path, Path]
 ) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "cli", "compare", *map(str, gait_files), "--json"],
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "compare",
+            *map(str, gait_files),
+            "--json",
+            "--options",
+            json.dumps(KEEP),
+        ],
         capture_output=True,
         text=True,
         cwd=REPO,
@@ -162,7 +174,7 @@ def test_the_mean_cycles_are_served_as_curves_and_match_the_normalised_cycle(
     api: httpx.Client, cycles_id: str, gait_files: tuple[Path, Path]
 ) -> None:
     result = api.get(f"/v1/comparisons/{cycles_id}").json()["result"]
-    assert result["curves"] == {"mean_cycle": True, "dtw_path": False}
+    assert result["curves"] == {"mean_cycle": True, "dtw_path": False, "rowing_strokes": False}
     labels = [m["label"] for m in result["per_marker"]]
     curves = api.get(f"/v1/comparisons/{cycles_id}/curves")
     assert curves.status_code == 200, curves.text

@@ -66,7 +66,9 @@ def result(treadmill: Recording, hostile_treadmill: Recording) -> dict[str, Any]
     moved[..., 0] += 5.0
     moved[..., 2] += 3.0 * math.sqrt(2) * np.sin(np.arange(len(moved))[:, None] / 7.0)
     candidate = dataclasses.replace(hostile_treadmill, positions_mm=moved)
-    return analyse(hostile_treadmill, candidate, parse_options({})).to_dict()
+    # Model points kept: all 62 points of the file are compared, as counted below.
+    keep = {"markers": {"model_points": "keep"}}
+    return analyse(hostile_treadmill, candidate, parse_options(keep)).to_dict()
 
 
 def _cell(value: Any) -> str:

@@ -21,7 +21,9 @@ from services.report.trajectories import aligned_traces
 from tests.report.conftest import HOSTILE
 from tests.report.dom import bars, elements, point_count, polylines
 
-CYCLES = {"cycles": {"mode": "events"}}
+# Model points kept: the treadmill file's 62 points (36 of them Plug-in Gait
+# segment frames) are all compared, as the tests below count them.
+CYCLES = {"cycles": {"mode": "events"}, "markers": {"model_points": "keep"}}
 LINKS = Links(result="/v1/comparisons/c", csv="/v1/comparisons/c/markers.csv", report="/r")
 WHEN = datetime(2026, 12, 13, 23, 0, tzinfo=UTC)
 
@@ -180,6 +182,7 @@ def test_options_in_short_name_what_differs_from_the_defaults() -> None:
         parse_options({"cycles": {"mode": "events"}, "markers": {"map": {"A": "B"}}}).model_dump()
     )
     assert short == 'cycles.mode="events", markers.map={"A": "B"}'
-    # Schema 1 meant the paper exactly, without resampling: that is what differs.
+    # Schema 1 meant the paper exactly, without resampling and keeping every
+    # point: that is what differs.
     v1 = parse_options({"schema_version": 1, "method": "frame_by_frame"}).model_dump()
-    assert options_in_short(v1) == "preprocess.resample=false"
+    assert options_in_short(v1) == 'markers.model_points="keep", preprocess.resample=false'
