@@ -9,7 +9,6 @@ data (labels come from the files, names from the uploader) is escaped.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Final, cast
@@ -20,8 +19,9 @@ from services.errors import InvalidOptions
 from services.options import ComparisonOptionsV2, parse_options
 from services.report.data import RecordingInfo, ReportInput
 from services.report.markers import DEFAULT_COUNT, MarkerChoice
+from services.report.rowing import rowing_section
 from services.report.style import CSS
-from services.report.svg import Bar, Series, bar_chart, esc, line_panel
+from services.report.svg import Bar, Series, bar_chart, esc, line_panel, number
 from services.report.trajectories import Traces
 from services.results.curves import Curves
 from services.results.model import (
@@ -84,7 +84,7 @@ def render_report(
     curves: Curves | None = None,
 ) -> str:
     """The whole page. ``traces`` None: ``traces_missing`` says why there are no trajectories;
-    ``curves``: the comparison's stored curves (its mean cycles), if any."""
+    ``curves``: the comparison's stored curves (mean cycles, rowing strokes), if any."""
     result = source.result
     title = f"Comparison {source.comparison_id}"
     body = [
@@ -94,6 +94,8 @@ def render_report(
         _marker_bars(result, choice),
         _trajectories(choice, traces, traces_missing, links),
     ]
+    if result.rowing is not None:
+        body.append(rowing_section(result.rowing, curves))
     if result.cycles is not None:
         body.append(_cycles(result.cycles, choice, curves))
     body.append(
@@ -198,15 +200,6 @@ def _lookup(entry: Indicators, key: str) -> float | None:
     for part in key.split("."):
         value = getattr(value, part)
     return cast(float | None, value)
-
-
-def number(value: Any, digits: int) -> str:
-    """A value as the page prints it; ``undefined`` for null."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        return "undefined"
-    text = f"{value:.{digits}f}"
-    # -0.00 would suggest a sign the value's precision does not carry.
-    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def _indicators(result: ComparisonResult) -> str:

@@ -46,6 +46,12 @@ svg rect.bar.chosen { fill: var(--chosen); }
 svg rect.bar.most { fill: #2f8f4e; }
 svg rect.bar.least { fill: #c0392b; }
 svg .bar-value { fill: var(--muted); font-variant-numeric: tabular-nums; }
+svg.timeline line.reference, svg.timeline line.candidate { stroke-width: 3; }
+svg circle.peak { stroke: #fff; stroke-width: 1.5; }
+svg circle.peak.legs { fill: #17817a; }
+svg circle.peak.trunk { fill: #8e44ad; }
+svg circle.peak.arms { fill: #d68910; }
+svg .peak-label { font-size: 10px; }
 p.choice { background: #f2f6fa; padding: 6px 10px; border-left: 3px solid var(--ref); }
 footer { margin-top: 36px; color: var(--muted); border-top: 1px solid var(--rule);
   padding-top: 8px; }

@@ -48,6 +48,15 @@ def data_number(value: float | None) -> str:
     return repr(float(value))
 
 
+def number(value: object, digits: int) -> str:
+    """A value as the page prints it; ``undefined`` for null."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return "undefined"
+    text = f"{value:.{digits}f}"
+    # -0.00 would suggest a sign the value's precision does not carry.
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
 @dataclass(frozen=True, slots=True)
 class Scale:
     """The linear map of the data range ``[d0, d1]`` onto the pixel range ``[r0, r1]``.
