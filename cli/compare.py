@@ -102,6 +102,7 @@ def render(result: ComparisonResult, *, reference: Path, candidate: Path) -> lis
         f"a0 {number(pooled.linear_fit.a0, '.4g')} mm, R^2 {number(pooled.linear_fit.r2, '.4f')}",
     ]
     lines += _alignment(result)
+    lines += _issue_13(result)
     if result.anticorrelated:
         lines.append("the movements are anticorrelated (r < 0): mirrored or reversed?")
     lines.append("per axis")
@@ -178,6 +179,39 @@ def _alignment(result: ComparisonResult) -> list[str]:
             f"mean {number(summary.mean, '.4f')}, sd {number(summary.sd, '.4f')}; "
             f"most similar #{cycles.most_similar}, least #{cycles.least_similar}"
         )
+    return lines
+
+
+def _issue_13(result: ComparisonResult) -> list[str]:
+    """The rowing strokes, the auto-mapped pairs and the model points, when there are."""
+    lines: list[str] = []
+    if result.rowing is not None:
+        for role in ("reference", "candidate"):
+            side = getattr(result.rowing, role)
+            sequence = side.sequence
+            lines.append(
+                f"rowing     {role} {side.strokes} strokes at "
+                f"{number(side.stroke_rate_spm.mean, '.2f')} spm, drive:recovery "
+                f"{number(side.drive_recovery_ratio.mean, '.3f')}; peaks legs "
+                f"{number(sequence.legs_pct, '.1f')} %, trunk {number(sequence.trunk_pct, '.1f')} "
+                f"%, arms {number(sequence.arms_pct, '.1f')} % of the drive"
+            )
+    if result.markers is not None:
+        by: dict[str, int] = {}
+        for pair in result.markers.pairs:
+            by[pair.by] = by.get(pair.by, 0) + 1
+        lines.append(
+            f"auto_map   {len(result.markers.pairs)} pairs ("
+            + ", ".join(f"{name} {count}" for name, count in by.items())
+            + f"), {len(result.markers.ambiguous)} ambiguous left out"
+        )
+    if result.model_points_set_aside is not None:
+        aside = result.model_points_set_aside
+        if aside.reference or aside.candidate:
+            lines.append(
+                f"model pts  set aside: reference {aside.reference}, candidate "
+                f'{aside.candidate} (markers.model_points "keep" compares them)'
+            )
     return lines
 
 

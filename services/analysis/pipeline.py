@@ -75,7 +75,7 @@ from services.indicators.kernel import MarkerSums, marker_sums
 from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
 from services.results.curves import STROKE_COLUMNS, Curves
-from services.results.model import ComparisonResult
+from services.results.model import ComparisonResult, RecordingFacts
 from services.results.rounding import significant, significant_one
 
 # paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
@@ -134,13 +134,17 @@ def analyse_with_curves(
     ``cycles.NoCycles`` and ``rowing.RowingNotApplicable``) when these
     recordings cannot be compared so.
     """
+    # The result describes each recording as read (its markers, model points
+    # included); what was compared is in markers_compared and set_aside.
+    as_read = {"reference": _facts(reference), "candidate": _facts(candidate)}
     model_points = None
     if options.markers.model_points == "set_aside":
         reference, ref_points = _without_model_points(reference)
         candidate, cand_points = _without_model_points(candidate)
         model_points = {"reference": ref_points, "candidate": cand_points}
     if is_paper(options, reference, candidate):
-        return Analysis(_paper(reference, candidate, options, model_points), None)
+        paper = _paper(reference, candidate, options, model_points)
+        return Analysis(paper.model_copy(update=_read_facts(as_read)), None)
 
     ref = _prepare(reference, options, "reference", None)
     cand = _prepare(candidate, options, "candidate", reference.rate_hz)
@@ -252,7 +256,11 @@ def analyse_with_curves(
             "curves": None if curves is None else curves.info(),
         }
     )
-    return Analysis(result, curves)
+    return Analysis(result.model_copy(update=_read_facts(as_read)), curves)
+
+
+def _read_facts(facts: dict[str, dict[str, Any]]) -> dict[str, RecordingFacts]:
+    return {role: RecordingFacts.model_validate(found) for role, found in facts.items()}
 
 
 def _without_model_points(recording: Recording) -> tuple[Recording, int]:

@@ -60,6 +60,8 @@ def test_the_default_compares_the_16_markers_and_sets_the_36_frame_points_aside(
     for side in (result.set_aside.reference, result.set_aside.candidate):
         assert set(side["model_point"]) == FRAME_LABELS
     assert {m.label for m in result.per_marker}.isdisjoint(FRAME_LABELS)
+    # The recordings are described as read: 52 markers each, 36 of them set aside.
+    assert result.reference.markers == result.candidate.markers == 52
 
     # The paper's comparison of what is left: the recordings without the frames.
     paper = compare(_without(reference, FRAME_LABELS), _without(candidate, FRAME_LABELS))
@@ -95,6 +97,7 @@ def test_model_points_leave_before_any_other_step(gait: tuple[Recording, Recordi
     reference, candidate = gait
     result = analyse(reference, candidate, parse_options({"space": {"mode": "rigid"}}))
     assert result.markers_compared == 16
+    assert result.reference.markers == 52
     assert result.model_points_set_aside is not None
     assert result.model_points_set_aside.reference == 36
     # A subset naming a frame point is refused: it is no marker any more.
