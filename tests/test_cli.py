@@ -249,3 +249,20 @@ def test_summary_gives_the_reason_for_an_undefined_per_axis_r(
     assert main(["compare", str(flat), str(flat)]) == 0
     y_row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("  y "))
     assert "r n/a (both_still: neither recording moves there (zero variance))" in y_row
+
+
+def test_readable_compare_with_rowing_prints_each_recordings_strokes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    slow = _synth(tmp_path / "slow.c3d", "--stroke-rate", "22")
+    fast = _synth(tmp_path / "fast.c3d", "--stroke-rate", "30", "--drive-fraction", "0.45")
+    assert main(["compare", str(slow), str(fast), "--options", '{"rowing": {}}']) == 0
+    out = capsys.readouterr().out
+    lines = {line.split()[1]: line for line in out.splitlines() if line.startswith("rowing ")}
+    assert set(lines) == {"reference", "candidate"}
+    # The printed rates are the synthesised ones, to the 0.3 spm the rowing tests allow.
+    for role, spm in (("reference", 22.0), ("candidate", 30.0)):
+        printed = float(lines[role].split(" strokes at ")[1].split()[0])
+        assert abs(printed - spm) <= 0.3, lines[role]
+    ratio = float(lines["candidate"].split("drive:recovery ")[1].split(";")[0])
+    assert abs(ratio - 0.45 / 0.55) <= 0.03

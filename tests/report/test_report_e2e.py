@@ -307,3 +307,45 @@ def test_a_deleted_recording_leaves_the_numbers_and_says_why_nothing_is_drawn(
         csv.DictReader(io.StringIO(api.get(f"/v1/comparisons/{comparison['id']}/markers.csv").text))
     )
     assert len(csv_rows) == len(per_marker)
+
+
+def test_a_rowing_comparison_serves_its_strokes_and_its_report_section(
+    api: httpx.Client, rowing: dict[str, Any], tmp_path: Path
+) -> None:
+    # The handle is labelled as a script tag in these files: no label says "handle",
+    # so the comparison fails naming that, and rowing.handle names it.
+    ids = rowing["reference_id"], rowing["candidate_id"]
+    unnamed = _compare(api, *ids, {"rowing": {}})
+    assert unnamed["status"] == "failed" and unnamed["error"]["code"] == "rowing_not_applicable"
+    assert "rowing.handle" in unnamed["error"]["message"]
+    strokes = _compare(api, *ids, {"rowing": {"handle": HOSTILE}})
+    assert strokes["status"] == "succeeded", strokes
+    result = strokes["result"]
+    sides = result["rowing"]
+    assert sides["reference"]["handle"] == sides["candidate"]["handle"] == HOSTILE
+    assert sides["reference"]["strokes"] == result["cycles"]["reference"]["count"]
+    assert result["curves"]["rowing_strokes"] is True
+
+    curves = api.get(f"/v1/comparisons/{strokes['id']}/curves")
+    assert curves.status_code == 200, curves.text
+    served = curves.json()["rowing_strokes"]
+    for role in ("reference", "candidate"):
+        rates = served[role]["rate_spm"]
+        assert len(rates) == sides[role]["strokes"]
+        assert np.mean(rates) == pytest.approx(sides[role]["stroke_rate_spm"]["mean"], rel=1e-9)
+        frames = np.subtract(served[role]["next_catch_frame"], served[role]["catch_frame"])
+        assert rates == pytest.approx(list(60.0 * 100.0 / frames), rel=1e-12)
+
+    page = _served(api, strokes["id"], tmp_path).read_text(encoding="utf-8")
+    assert "<script>" not in page
+    found = elements(page)
+    shown = {
+        (e.attrs["data-role"], e.attrs["data-quantity"]): e.attrs["data-value"]
+        for e in found
+        if e.chart == "rowing-summary" and e.tag == "td" and "data-value" in e.attrs
+    }
+    for role in ("reference", "candidate"):
+        assert shown[(role, "stroke_rate_spm")] == _text(sides[role]["stroke_rate_spm"]["mean"])
+        assert shown[(role, "drive_recovery_ratio")] == _text(
+            sides[role]["drive_recovery_ratio"]["mean"]
+        )
