@@ -126,3 +126,33 @@ def test_a_handle_the_recordings_lack_is_named_at_once_and_when_run() -> None:
         analyse_with_curves(reference, candidate, options)
     named = parse_options({"rowing": {"handle": "handle"}})  # by match key
     assert unknown_labels(named, reference.labels, candidate.labels) == []
+
+
+def test_under_auto_map_the_candidates_handle_is_the_marker_paired_with_the_reference_one() -> None:
+    """A candidate whose handle no label names: auto_map pairs it by trajectory, rowing uses it."""
+    synth = synth_rowing(strokes=8, stroke_rate_spm=30.0, rate_hz=RATE_HZ, seed=2)
+    labels = tuple(
+        "ERG.GRIP" if label == "HANDLE" else f"{label[0]}.{label[1:]}".lower()
+        for label in synth.labels
+    )
+    candidate = Recording(
+        positions_mm=synth.positions_mm,
+        labels=labels,
+        match_keys=match_keys(labels),
+        rate_hz=RATE_HZ,
+        first_frame=1,
+        units="mm",
+    )
+    reference = _rower(24.0, seed=1)
+    with pytest.raises(RowingNotApplicable, match="handle"):
+        analyse_with_curves(reference, candidate, parse_options({"rowing": {}}))
+
+    options = parse_options({"rowing": {}, "markers": {"auto_map": True}})
+    result = analyse_with_curves(reference, candidate, options).result
+    assert result.rowing is not None and result.markers is not None
+    assert result.rowing.candidate.handle == "ERG.GRIP"
+    assert result.rowing.candidate.stroke_rate_spm.mean == pytest.approx(30.0, abs=0.3)
+    (by_trajectory,) = [p for p in result.markers.pairs if p.by == "trajectory"]
+    assert (by_trajectory.reference, by_trajectory.candidate) == ("HANDLE", "ERG.GRIP")
+    assert by_trajectory.confidence >= result.markers.confidence_threshold
+    assert result.markers_compared == reference.markers == 14
