@@ -349,3 +349,24 @@ def test_a_rowing_comparison_serves_its_strokes_and_its_report_section(
         assert shown[(role, "drive_recovery_ratio")] == _text(
             sides[role]["drive_recovery_ratio"]["mean"]
         )
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"rowing": {}, "cycles": {"mode": "marker"}}, "options.rowing"),
+        ({"rowing": {}, "time": {"mode": "lag"}}, "options.rowing"),
+        ({"rowing": {"handle": "OAR"}}, "options.rowing.handle"),
+        ({"rowing": {"grip": "OAR"}}, "options.rowing.grip"),
+        ({"markers": {"model_points": "drop"}}, "options.markers.model_points"),
+        ({"markers": {"auto_map": "sometimes"}}, "options.markers.auto_map"),
+    ],
+)
+def test_bad_rowing_and_marker_options_are_a_422_naming_the_field(
+    api: httpx.Client, rowing: dict[str, Any], options: dict[str, Any], field: str
+) -> None:
+    ids = {"reference_id": rowing["reference_id"], "candidate_id": rowing["candidate_id"]}
+    response = api.post("/v1/comparisons", json={**ids, "options": options})
+    body = assert_problem(response, 422, "invalid_options")
+    # The handle is missing from both recordings: named once for each.
+    assert {e["field"] for e in body["errors"]} == {field}
