@@ -2,7 +2,8 @@
 
 ``load_report_input`` reads a succeeded comparison's result and recordings'
 details; ``report_page`` builds the page (header, indicators, warnings, per-marker bars,
-trajectories of chosen markers, and per cycle when cycles were compared) from
+trajectories of chosen markers, the rowing strokes with ``rowing``
+(``services.report.rowing``), and per cycle when cycles were compared) from
 the stored result and the two recordings' parsed arrays; ``report_csv`` the
 per-marker table. Charts are hand-written inline SVG (``services.report.svg``).
 """

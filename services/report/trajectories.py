@@ -53,9 +53,16 @@ def aligned_traces(
     """The markers ``labels`` (as the result names them) of both recordings, aligned in time.
 
     Markers are paired as the comparison paired them (label map and subset
-    applied, then match keys). Raises ``KeyError`` for a label not paired.
+    applied, then match keys; with ``markers.auto_map``, the pairs the result
+    lists stand for the map, as they did in the comparison). Raises
+    ``KeyError`` for a label not paired.
     """
-    selection = select_markers(reference, candidate, options.markers)
+    markers = options.markers
+    if result.markers is not None:
+        markers = markers.model_copy(
+            update={"map": {p.reference: p.candidate for p in result.markers.pairs}}
+        )
+    selection = select_markers(reference, candidate, markers)
     pairs = pair_markers(selection.reference, selection.candidate)
     columns = {
         label: (int(r), int(c))

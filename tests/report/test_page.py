@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from services.analysis.pipeline import analyse, analyse_with_curves
+from services.c3d.labels import match_keys
 from services.c3d.recording import Recording
 from services.options import parse_options
 from services.report.data import RecordingInfo, ReportInput
@@ -174,6 +175,19 @@ def test_index_by_index_covers_the_shorter_recording(treadmill: Recording) -> No
     (trace,) = aligned_traces(treadmill, candidate, result, options, ["LASIS"]).markers
     assert len(trace.reference_t_s) == len(trace.candidate_t_s) == 500
     assert trace.reference_t_s[-1] == trace.candidate_t_s[-1] == 4.99
+
+
+def test_under_auto_map_the_renamed_candidates_markers_are_drawn(treadmill: Recording) -> None:
+    # The candidate's labels spelt with a dot after the side: L.ASIS for LASIS. Only
+    # auto_map pairs them (by name); the trajectories must follow those pairs.
+    renamed = tuple(f"{label[0]}.{label[1:]}" for label in treadmill.labels)
+    candidate = dataclasses.replace(treadmill, labels=renamed, match_keys=match_keys(renamed))
+    options = parse_options({"markers": {"auto_map": True}})
+    result = analyse(treadmill, candidate, options)
+    assert result.markers is not None and result.markers_compared == 26
+    (trace,) = aligned_traces(treadmill, candidate, result, options, ["LASIS"]).markers
+    column = treadmill.labels.index("LASIS")
+    assert np.array_equal(trace.candidate_mm, treadmill.positions_mm[:, column], equal_nan=True)
 
 
 def test_options_in_short_name_what_differs_from_the_defaults() -> None:
