@@ -113,4 +113,4 @@ def test_under_auto_map_a_cycle_marker_is_checked_in_the_reference_only(
     # ... and the candidate's cycles come from its own name for that marker.
     result = analyse(reference, renamed, parse_options(raw))
     assert result.cycles is not None
-    assert result.cycles.candidate.detail["marker"] == "RHEE"
+    assert result.cycles.candidate.detail.marker == "RHEE"
