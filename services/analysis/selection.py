@@ -134,6 +134,13 @@ def weights_for(keys: Sequence[str], weights: dict[str, float]) -> np.ndarray | 
 
 def _require(recording: Recording, label: str, role: str, option: str) -> int:
     column = find_marker(recording, label)
+    key = match_keys([label])[0]
+    aside = [p for p in recording.set_aside if p.reason == "model_point"]
+    if column is None and any(label == p.label or key == match_keys([p.label])[0] for p in aside):
+        raise OptionsNotApplicable(
+            f"{option} names {label!r}, which the {role} holds as a model point (a segment "
+            "frame or centre of mass), set aside; markers.model_points 'keep' compares it."
+        )
     if column is None:
         raise OptionsNotApplicable(
             f"{option} names {label!r}, which the {role} does not have; its markers are "
@@ -180,10 +187,17 @@ def unknown_labels(
         check(f"markers.subset.{index}", label, ref_known, "reference")
     for label in markers.weights:
         check(f"markers.weights.{label}", label, ref_known, "reference")
+    named: list[tuple[str, str]] = []
     marker = options.cycles.marker
     if options.cycles.mode in ("marker", "auto") and marker is not None:
-        check("cycles.marker", marker, ref_known, "reference")
-        check("cycles.marker", markers.map.get(marker, marker), cand_known, "candidate")
+        named.append(("cycles.marker", marker))
+    if options.rowing is not None and options.rowing.handle is not None:
+        named.append(("rowing.handle", options.rowing.handle))
+    for field, label in named:
+        check(field, label, ref_known, "reference")
+        # Under auto_map the candidate's name for it is known only once paired.
+        if label in markers.map or not markers.auto_map:
+            check(field, markers.map.get(label, label), cand_known, "candidate")
     return problems
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from services.analysis.pipeline import analyse, analyse_with_curves
+from services.c3d.labels import match_keys
 from services.c3d.recording import Recording
 from services.options import parse_options
 from services.report.data import RecordingInfo, ReportInput
@@ -21,7 +22,9 @@ from services.report.trajectories import aligned_traces
 from tests.report.conftest import HOSTILE
 from tests.report.dom import bars, elements, point_count, polylines
 
-CYCLES = {"cycles": {"mode": "events"}}
+# Model points kept: the treadmill file's 62 points (36 of them Plug-in Gait
+# segment frames) are all compared, as the tests below count them.
+CYCLES = {"cycles": {"mode": "events"}, "markers": {"model_points": "keep"}}
 LINKS = Links(result="/v1/comparisons/c", csv="/v1/comparisons/c/markers.csv", report="/r")
 WHEN = datetime(2026, 12, 13, 23, 0, tzinfo=UTC)
 
@@ -174,12 +177,26 @@ def test_index_by_index_covers_the_shorter_recording(treadmill: Recording) -> No
     assert trace.reference_t_s[-1] == trace.candidate_t_s[-1] == 4.99
 
 
+def test_under_auto_map_the_renamed_candidates_markers_are_drawn(treadmill: Recording) -> None:
+    # The candidate's labels spelt with a dot after the side: L.ASIS for LASIS. Only
+    # auto_map pairs them (by name); the trajectories must follow those pairs.
+    renamed = tuple(f"{label[0]}.{label[1:]}" for label in treadmill.labels)
+    candidate = dataclasses.replace(treadmill, labels=renamed, match_keys=match_keys(renamed))
+    options = parse_options({"markers": {"auto_map": True}})
+    result = analyse(treadmill, candidate, options)
+    assert result.markers is not None and result.markers_compared == 26
+    (trace,) = aligned_traces(treadmill, candidate, result, options, ["LASIS"]).markers
+    column = treadmill.labels.index("LASIS")
+    assert np.array_equal(trace.candidate_mm, treadmill.positions_mm[:, column], equal_nan=True)
+
+
 def test_options_in_short_name_what_differs_from_the_defaults() -> None:
     assert options_in_short(parse_options({}).model_dump()).startswith("the defaults")
     short = options_in_short(
         parse_options({"cycles": {"mode": "events"}, "markers": {"map": {"A": "B"}}}).model_dump()
     )
     assert short == 'cycles.mode="events", markers.map={"A": "B"}'
-    # Schema 1 meant the paper exactly, without resampling: that is what differs.
+    # Schema 1 meant the paper exactly, without resampling and keeping every
+    # point: that is what differs.
     v1 = parse_options({"schema_version": 1, "method": "frame_by_frame"}).model_dump()
-    assert options_in_short(v1) == "preprocess.resample=false"
+    assert options_in_short(v1) == 'markers.model_points="keep", preprocess.resample=false'
