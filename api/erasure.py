@@ -6,10 +6,13 @@ request paths are written to the access log, and a name is personal data.
 
 from __future__ import annotations
 
+import logging
 from typing import Any, Final
 
 from fastapi import APIRouter
+from psycopg.errors import DeadlockDetected, SerializationFailure
 from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy.exc import OperationalError
 
 from api.deps import ServicesDep, TenantDep
 from api.problems import MEDIA_TYPE
@@ -17,8 +20,13 @@ from services.erasure import delete_unreferenced, erase_subject
 from services.text import StoredStr
 
 router = APIRouter(prefix="/v1/erasures", tags=["erasure"])
+log = logging.getLogger("c3dsim.api.erasure")
 
 _PROBLEM: Final[dict[str, Any]] = {"content": {MEDIA_TYPE: {}}}
+# An erasure rewrites rows all over the tenant's data, so a worker writing a
+# result or the sweeper requeueing may deadlock with it; PostgreSQL then aborts
+# one side, and the erasure (all of it in one transaction) is simply run again.
+_ATTEMPTS: Final = 4
 
 
 class ErasureRequest(BaseModel):
@@ -43,8 +51,21 @@ class ErasureOut(BaseModel):
     responses={422: _PROBLEM},
 )
 def erase(body: ErasureRequest, services: ServicesDep, tenant_id: TenantDep) -> ErasureOut:
-    with services.session_factory() as session:
-        erased = erase_subject(session=session, tenant_id=tenant_id, subject=body.subject)
-        session.commit()
-        gone = delete_unreferenced(session=session, blobs=services.blobs, keys=erased.blob_keys)
-    return ErasureOut(recordings_deleted=erased.recordings, blobs_deleted=len(gone))
+    for attempt in range(1, _ATTEMPTS + 1):
+        with services.session_factory() as session:
+            try:
+                erased = erase_subject(session=session, tenant_id=tenant_id, subject=body.subject)
+                session.commit()
+            except OperationalError as exc:
+                session.rollback()
+                retry = isinstance(exc.orig, DeadlockDetected | SerializationFailure)
+                if not retry or attempt == _ATTEMPTS:
+                    raise
+                log.warning(
+                    "erasure deadlocked; running it again",
+                    extra={"attempt": attempt, "error": type(exc.orig).__name__},
+                )
+                continue
+            gone = delete_unreferenced(session=session, blobs=services.blobs, keys=erased.blob_keys)
+        return ErasureOut(recordings_deleted=erased.recordings, blobs_deleted=len(gone))
+    raise AssertionError("unreachable: the last attempt returns or raises")

@@ -16,6 +16,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel
 
 from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
+from api.forms import MAX_PARTS
 from api.idempotency import IdempotencyDep
 from api.params import Cursor
 from api.problems import MEDIA_TYPE
@@ -116,7 +117,11 @@ _UPLOAD_FORM: Final = {
                         "tags": {
                             "type": "array",
                             "items": _TEXT_FIELD,
-                            "description": "repeat the field, or separate tags with commas",
+                            # Each repeated field is a part, and a form has at most
+                            # MAX_PARTS: the file, three texts and metadata leave this.
+                            "maxItems": MAX_PARTS - 5,
+                            "description": "repeat the field, or separate tags with commas "
+                            f"(at most {MAX_PARTS - 5} fields)",
                         },
                         "metadata": {
                             "type": "string",

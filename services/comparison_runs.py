@@ -97,12 +97,15 @@ def run_comparison(
     public_url: str | None = None,
     single_statements: Callable[[], Session] | None = None,
     recordings: RecordingCache | None = None,
+    running_stale_after_s: float = 0.0,
 ) -> RunOutcome:
     """Run the comparison; the outcome holds its final status (``succeeded`` or ``failed``).
 
     ``single_statements``, if given, makes autocommit sessions: the claim is one
     statement, and then costs no BEGIN and COMMIT round trips. ``recordings``,
     if given, keeps the arrays read for the next runs (a worker's, for its life).
+    ``running_stale_after_s``: a comparison already running is run again only
+    once it has been running this long (a worker passes its task time limit).
 
     ``NothingToCompare`` ends as ``failed`` with its code and message. Any
     other exception ends as ``failed`` with code ``internal_error``, is logged
@@ -111,7 +114,9 @@ def run_comparison(
     """
     # With autocommit, begin() and its commit send nothing: psycopg has no transaction open.
     with (single_statements or session_factory)() as session, session.begin():
-        claim = transitions.claim(session, comparison_id)
+        claim = transitions.claim(
+            session, comparison_id, running_stale_after_s=running_stale_after_s
+        )
         if claim is None:
             status = transitions.status_of(session, comparison_id)
             if status is None:

@@ -20,6 +20,7 @@ searched: a name typed into the bytes of a C3D file is the file's content.
 
 from __future__ import annotations
 
+import re
 import time
 import uuid
 from collections.abc import Iterable, Iterator
@@ -90,7 +91,7 @@ def erase_subject(*, session: Session, tenant_id: uuid.UUID, subject: str) -> Er
         )
     )
     for row in others:
-        row.tags = [_redacted(tag, subject) for tag in row.tags if tag != subject]
+        row.tags = [_redacted_text(tag, subject) for tag in row.tags if tag != subject]
         row.meta = _without(row.meta, subject)
         for column in _RECORDING_TEXT:
             setattr(row, column.key, _redacted(getattr(row, column.key), subject))
@@ -259,10 +260,11 @@ def _referenced(session: Session, keys: set[str]) -> set[str]:
 
 def _without(value: Any, name: str) -> Any:
     """``value`` without ``name``: entries equal to it or keyed by it go (at any depth),
-    and it is redacted inside every other string, keys included."""
+    and it is redacted inside every other string, keys included (a metadata
+    document is the tenant's own text throughout)."""
     if isinstance(value, dict):
         return {
-            _redacted(k, name): _without(v, name)
+            _redacted_text(k, name): _without(v, name)
             for k, v in value.items()
             if v != name and k != name
         }
@@ -271,12 +273,35 @@ def _without(value: Any, name: str) -> Any:
     return _redacted(value, name)
 
 
+# Values the service writes into options, results and payloads, never the
+# tenant: their strings are vocabulary ("mode": "none", a reason code), and
+# erasing a subject called "none" must not rewrite the document's structure.
+_STRUCTURAL: Final = frozenset(
+    {
+        "mode", "source", "axis", "axis_mode", "pairing", "test", "reason", "by",
+        "marker_chosen", "translation", "algorithm_version", "type", "status",
+        "code", "timing_unit", "catch_side", "model_points", "undefined",
+    }
+)  # fmt: skip
+
+
 def _redacted(value: Any, name: str) -> Any:
-    """``value`` with every occurrence of ``name`` in its strings (and keys) replaced."""
+    """``value`` with every whole-word occurrence of ``name`` in the strings the tenant
+    could have typed replaced: a document's keys and its vocabulary (``_STRUCTURAL``)
+    are the service's, and stay as they are."""
     if isinstance(value, str):
-        return value.replace(name, REDACTED)
+        return _redacted_text(value, name)
     if isinstance(value, dict):
-        return {_redacted(k, name): _redacted(v, name) for k, v in value.items()}
+        return {k: v if k in _STRUCTURAL else _redacted(v, name) for k, v in value.items()}
     if isinstance(value, list):
         return [_redacted(v, name) for v in value]
     return value
+
+
+def _redacted_text(text: str, name: str) -> str:
+    """``text`` with ``name`` replaced where it stands as a word (not inside a longer one:
+    erasing "Ann" leaves "Annotation" alone, and "a" leaves "axis")."""
+    if name not in text:
+        return text
+    pattern = rf"(?<![0-9A-Za-z]){re.escape(name)}(?![0-9A-Za-z])"
+    return re.sub(pattern, REDACTED, text)

@@ -18,6 +18,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    Strict,
     ValidationError,
     ValidationInfo,
     field_validator,
@@ -42,8 +43,8 @@ _LABEL_KEYS: dict[str, Any] = {
 MAX_SECONDS = 1e6
 MAX_HZ = 1e6
 MAX_WEIGHT = 1e6
-_Weight = Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]
-_Seconds = Annotated[float, Field(gt=0, le=MAX_SECONDS, allow_inf_nan=False)]
+_Weight = Annotated[float, Strict(), Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]
+_Seconds = Annotated[float, Strict(), Field(gt=0, le=MAX_SECONDS, allow_inf_nan=False)]
 
 
 class _Options(BaseModel):
@@ -61,14 +62,14 @@ class GapFillOptions(_Options):
 
 
 class LowpassOptions(_Options):
-    cutoff_hz: float = Field(gt=0, le=MAX_HZ, allow_inf_nan=False)
+    cutoff_hz: Annotated[float, Strict()] = Field(gt=0, le=MAX_HZ, allow_inf_nan=False)
     order: int = Field(default=4, ge=1, le=8)
 
 
 class PreprocessOptions(_Options):
     # A no-op when the rates are equal; index-by-index frames at different
     # rates are not the same instants, so resampling is the default.
-    resample: bool = True
+    resample: Annotated[bool, Strict()] = True
     fill_gaps: GapFillOptions | None = None
     lowpass: LowpassOptions | None = None
 
@@ -114,11 +115,11 @@ class MarkerOptions(_Options):
         default_factory=dict, max_length=1000, json_schema_extra=_LABEL_KEYS
     )
     subset: list[_Label] | None = Field(default=None, min_length=1, max_length=1000)
-    weights: dict[_LabelKey, Annotated[float, Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]] = (
-        Field(default_factory=dict, max_length=1000, json_schema_extra=_LABEL_KEYS)
-    )
+    weights: dict[
+        _LabelKey, Annotated[float, Strict(), Field(ge=0, le=MAX_WEIGHT, allow_inf_nan=False)]
+    ] = Field(default_factory=dict, max_length=1000, json_schema_extra=_LABEL_KEYS)
     # Pair markers whose labels differ (name, synonym, then trajectory); map entries win.
-    auto_map: bool = False
+    auto_map: Annotated[bool, Strict()] = False
     # Segment frames and centre-of-mass points are model output, not markers
     # (services.analysis.model_points): set aside unless asked to keep them.
     model_points: Literal["set_aside", "keep"] = "set_aside"
@@ -139,7 +140,9 @@ class RowingOptions(_Options):
 
 
 class WindowOptions(_Options):
-    start_s: float | None = Field(default=None, ge=0, le=MAX_SECONDS, allow_inf_nan=False)
+    start_s: Annotated[float, Strict()] | None = Field(
+        default=None, ge=0, le=MAX_SECONDS, allow_inf_nan=False
+    )
     end_s: _Seconds | None = None
 
     @model_validator(mode="after")

@@ -35,6 +35,7 @@ def _run(comparison_id: str) -> str:
                 blobs=services.blobs,
                 comparison_id=parsed,
                 public_url=settings.public_url,
+                running_stale_after_s=settings.task_time_limit_s,
             )
         except ComparisonNotFound:
             log.error("task message for a comparison that does not exist")

@@ -13,10 +13,10 @@ from __future__ import annotations
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any, Final, cast
 
-from sqlalchemy import Select, Table, bindparam, func, literal, select, update
+from sqlalchemy import Select, Table, bindparam, func, literal, or_, select, update
 from sqlalchemy.orm import Session
 
 from services.comparison_lifecycle.status import CLAIMABLE, FINAL, ComparisonStatus
@@ -99,6 +99,14 @@ _CLAIM: Final = (
     .where(
         _C.id == bindparam("comparison_id"),
         _C.status.in_(CLAIMABLE),
+        # A running row is taken over only once its run cannot still be alive
+        # (it has outlived the task time limit): a duplicate message for a live
+        # run (the sweeper's re-publish beside a slow claim) must not run it twice.
+        or_(
+            _C.status != ComparisonStatus.RUNNING,
+            _C.started_at.is_(None),
+            _C.started_at <= bindparam("stale_before"),
+        ),
         _REFERENCE.c.id == _C.reference_id,
         _CANDIDATE.c.id == _C.candidate_id,
     )
@@ -111,13 +119,19 @@ _CLAIM: Final = (
 )
 
 
-def claim(session: Session, comparison_id: uuid.UUID) -> Claim | None:
-    """queued or running -> running, one more attempt; None if not claimable (or unknown).
+def claim(
+    session: Session, comparison_id: uuid.UUID, *, running_stale_after_s: float = 0.0
+) -> Claim | None:
+    """queued, or running for longer than ``running_stale_after_s`` (its worker died) ->
+    running, one more attempt; None if not claimable (or unknown).
 
     One statement (the recordings joined in the UPDATE): the claim and what
     the run reads are a single round trip.
     """
-    row = session.execute(_CLAIM, {"comparison_id": comparison_id, "now": utcnow()}).one_or_none()
+    now = utcnow()
+    stale_before = now - timedelta(seconds=running_stale_after_s)
+    params = {"comparison_id": comparison_id, "now": now, "stale_before": stale_before}
+    row = session.execute(_CLAIM, params).one_or_none()
     return None if row is None else Claim(row[0], row[1], row[2])
 
 

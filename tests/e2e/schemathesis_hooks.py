@@ -50,10 +50,13 @@ _RELATIVE_RULES = (
     "min_period_s must be below max_period_s",
     "end_s must be after start_s",
     "mapped to the same candidate label",
+    "rowing compares stroke by stroke",
+    "rowing finds the cycles",
 )
 # Options that must fit the recordings compared: (section, field) left out.
 _RECORDING_BOUND = (
     ("cycles", "marker"),
+    ("rowing", "handle"),
     ("markers", "map"),
     ("markers", "subset"),
     ("markers", "weights"),

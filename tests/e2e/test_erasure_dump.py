@@ -22,7 +22,7 @@ import httpx
 import pytest
 
 from services.synth import synth_rowing, write_synth
-from tests.e2e.client import wait_for
+from tests.e2e.client import wait_for, wait_for_batch
 from tests.e2e.db import rows_containing, run_sql
 from tests.e2e.stack import Stack
 
@@ -90,6 +90,9 @@ def test_after_an_erasure_no_dump_of_the_database_or_blob_store_holds_the_name(
     assert done["status"] == "succeeded", done
     batch = api.post("/v1/batches", json={"selection": {"subject": NAME}})
     assert batch.status_code in (201, 202), batch.text
+    # The selection recomputes the comparison in place: let it finish, or the
+    # erasure finds it queued and fails it (a queued one can no longer run).
+    wait_for_batch(api, batch.json()["id"], timeout_s=60)
     # A delivery as a comparison.failed payload keeps it (its message echoing the
     # options); inserted directly, already dead, so nothing is ever sent.
     payload = {"type": "comparison.failed", "data": {"error": {"message": f"no {NAME!r} events"}}}
@@ -122,5 +125,5 @@ def test_after_an_erasure_no_dump_of_the_database_or_blob_store_holds_the_name(
     assert left["metadata"] == {"note": "rowed beside [erased]"}
     assert left["filename"] == "[erased]-with-coach.c3d"
     after = api.get(f"/v1/comparisons/{done['id']}").json()
-    assert after["indicators"] == done["indicators"]
+    assert after["indicators"] == done["indicators"], after
     assert after["options"]["cycles"]["event_label"] == "[erased]"
