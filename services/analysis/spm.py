@@ -55,7 +55,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 from types import ModuleType
@@ -439,30 +439,23 @@ def _inference(raw: Any, alpha: float, *, two_tailed: bool) -> Any:
 def _hotellings2(
     ref: np.ndarray, cand: np.ndarray, alpha: float
 ) -> tuple[SpmInference, np.ndarray | None]:
-    spm1d = _spm1d()
-    inference, problem = _run(
-        lambda: _inference(spm1d.stats.hotellings2(ref, cand), alpha, two_tailed=False)
-    )
-    if inference is not None:
-        problem = _finite(inference)
-    if problem is not None:
-        return _without("degenerate", problem), None
-    z = np.asarray(inference.z, dtype=np.float64)
-    found = SpmInference(
-        threshold=float(inference.zstar),
-        max_statistic=float(z.max()),
-        clusters=_clusters(inference, ref.shape[1], signed=False),
-    )
-    return found, z
+    """Hotelling's T2 of the reference against the candidate (one-tailed)."""
+    return _tested(lambda spm1d: spm1d.stats.hotellings2(ref, cand), ref, alpha, two_tailed=False)
 
 
 def _ttest2(
     ref: np.ndarray, cand: np.ndarray, alpha: float
 ) -> tuple[SpmInference, np.ndarray | None]:
+    """t of the candidate against the reference (two-tailed: t > 0, the candidate above)."""
+    return _tested(lambda spm1d: spm1d.stats.ttest2(cand, ref), ref, alpha, two_tailed=True)
+
+
+def _tested(
+    statistic: Callable[[Any], Any], ref: np.ndarray, alpha: float, *, two_tailed: bool
+) -> tuple[SpmInference, np.ndarray | None]:
+    """One spm1d test with inference at ``alpha``: its figures and statistic curve, or why not."""
     spm1d = _spm1d()
-    inference, problem = _run(
-        lambda: _inference(spm1d.stats.ttest2(cand, ref), alpha, two_tailed=True)
-    )
+    inference, problem = _run(lambda: _inference(statistic(spm1d), alpha, two_tailed=two_tailed))
     if inference is not None:
         problem = _finite(inference)
     if problem is not None:
@@ -470,7 +463,7 @@ def _ttest2(
     z = np.asarray(inference.z, dtype=np.float64)
     found = SpmInference(
         threshold=float(inference.zstar),
-        max_statistic=float(np.abs(z).max()),
-        clusters=_clusters(inference, ref.shape[1], signed=True),
+        max_statistic=float(np.abs(z).max() if two_tailed else z.max()),
+        clusters=_clusters(inference, ref.shape[1], signed=two_tailed),
     )
     return found, z

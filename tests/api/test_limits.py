@@ -9,11 +9,8 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import event
 
-from api.app import create_app
-from devstack.servers import start_postgres, start_redis
-from services.db.migrate import upgrade
-from services.settings import Settings
 from tests.e2e.client import bearer, make_key
+from tests.inprocess import app_on_real_servers
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -22,22 +19,10 @@ LIMIT = 3
 
 @pytest.fixture(scope="module")
 def gated(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[TestClient, str]]:
-    base = tmp_path_factory.mktemp("unknown-keys")
-    postgres = start_postgres(base)
-    redis = start_redis(base)
-    try:
-        upgrade(postgres.url)
-        settings = Settings(
-            database_url=postgres.url,
-            redis_url=redis.url,
-            data_dir=base / "data",
-            unknown_key_limit_per_minute=LIMIT,
-        )
-        with TestClient(create_app(settings), raise_server_exceptions=False) as client:
-            yield client, postgres.url
-    finally:
-        redis.stop()
-        postgres.stop()
+    with app_on_real_servers(
+        tmp_path_factory.mktemp("unknown-keys"), unknown_key_limit_per_minute=LIMIT
+    ) as app:
+        yield app
 
 
 def test_unknown_keys_past_the_limit_get_429_without_a_database_lookup(

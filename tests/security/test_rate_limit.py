@@ -7,11 +7,8 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
-from api.app import create_app
-from devstack.servers import start_postgres, start_redis
-from services.db.migrate import upgrade
-from services.settings import Settings
 from tests.e2e.client import bearer, make_key
+from tests.inprocess import app_on_real_servers
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -20,22 +17,10 @@ LIMIT = 5
 
 @pytest.fixture(scope="module")
 def limited(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[TestClient, str]]:
-    base = tmp_path_factory.mktemp("rate-limit")
-    postgres = start_postgres(base)
-    redis = start_redis(base)
-    try:
-        upgrade(postgres.url)
-        settings = Settings(
-            database_url=postgres.url,
-            redis_url=redis.url,
-            data_dir=base / "data",
-            rate_limit_per_minute=LIMIT,
-        )
-        with TestClient(create_app(settings), raise_server_exceptions=False) as client:
-            yield client, postgres.url
-    finally:
-        redis.stop()
-        postgres.stop()
+    with app_on_real_servers(
+        tmp_path_factory.mktemp("rate-limit"), rate_limit_per_minute=LIMIT
+    ) as app:
+        yield app
 
 
 def test_a_key_past_its_limit_answers_429_with_retry_after_and_others_are_not_affected(
