@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.c3d.recording import Event
+from services.c3d.labels import match_keys
+from services.c3d.recording import Event, Recording
 from services.c3d.write import write_c3d
 from services.synth.body import Rower
 from services.synth.errors import InvalidSynthOptions
@@ -36,6 +37,18 @@ class SynthRecording:
     @property
     def frames(self) -> int:
         return int(self.positions_mm.shape[0])
+
+    def as_recording(self) -> Recording:
+        """The recording as the reader would give it back from the written file (mm)."""
+        return Recording(
+            positions_mm=self.positions_mm,
+            labels=self.labels,
+            match_keys=match_keys(self.labels),
+            rate_hz=self.rate_hz,
+            first_frame=self.first_frame,
+            units="mm",
+            events=self.events,
+        )
 
 
 def _check(

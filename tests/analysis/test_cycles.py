@@ -23,7 +23,6 @@ from services.analysis.cycles import (
     detect_cycles,
     normalise_cycles,
 )
-from services.c3d.labels import match_keys
 from services.c3d.load import load_recording
 from services.c3d.recording import Recording
 from services.indicators.errors import NothingToCompare
@@ -78,15 +77,7 @@ def _strike_frames_from_file(context: str) -> list[int]:
 
 def _as_recording(synth_kwargs: dict[str, Any], strokes: int) -> tuple[Recording, list[int]]:
     synth = synth_rowing(strokes=strokes, **synth_kwargs)
-    recording = Recording(
-        positions_mm=synth.positions_mm,
-        labels=synth.labels,
-        match_keys=match_keys(synth.labels),
-        rate_hz=synth.rate_hz,
-        first_frame=synth.first_frame,
-        units="mm",
-        events=synth.events,
-    )
+    recording = synth.as_recording()
     return recording, [e.frame for e in synth.events]
 
 

@@ -20,15 +20,7 @@ from services.synth.rowing import synth_rowing
 
 def _rower(seed: int = 1, **kwargs: Any) -> Recording:
     synth = synth_rowing(strokes=6, rate_hz=100.0, noise_mm=0.5, seed=seed, **kwargs)
-    return Recording(
-        positions_mm=synth.positions_mm,
-        labels=synth.labels,
-        match_keys=match_keys(synth.labels),
-        rate_hz=synth.rate_hz,
-        first_frame=1,
-        units="mm",
-        events=synth.events,
-    )
+    return synth.as_recording()
 
 
 def _run(reference: Recording, candidate: Recording, **options: Any) -> dict[str, Any]:

@@ -27,15 +27,7 @@ RATE_HZ = 100.0
 
 def _rower(spm: float, seed: int, **kwargs: Any) -> Recording:
     synth = synth_rowing(strokes=8, stroke_rate_spm=spm, rate_hz=RATE_HZ, seed=seed, **kwargs)
-    return Recording(
-        positions_mm=synth.positions_mm,
-        labels=synth.labels,
-        match_keys=match_keys(synth.labels),
-        rate_hz=synth.rate_hz,
-        first_frame=1,
-        units="mm",
-        events=synth.events,
-    )
+    return synth.as_recording()
 
 
 def test_rowing_gives_each_sides_stroke_rate_and_ratio_and_their_difference() -> None:

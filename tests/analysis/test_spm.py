@@ -14,8 +14,6 @@ import spm1d
 from services.analysis.cycles import cycles_from_marker, normalise_cycles
 from services.analysis.decomposition import decompose_cycles
 from services.analysis.spm import MarkerSpm, SpmInference, spm_compare, threshold, warm_up
-from services.c3d.labels import match_keys
-from services.c3d.recording import Recording
 from services.synth import LateArms, synth_rowing
 from tests.analysis.halves import Half, hann_bump, treadmill_halves
 
@@ -182,15 +180,7 @@ def _synth_cycles(perturbation: LateArms | None) -> tuple[np.ndarray, tuple[str,
     synth = synth_rowing(
         variability=0.03, perturbations=[] if perturbation is None else [perturbation]
     )
-    recording = Recording(
-        positions_mm=synth.positions_mm,
-        labels=synth.labels,
-        match_keys=match_keys(synth.labels),
-        rate_hz=synth.rate_hz,
-        first_frame=1,
-        units="mm",
-        events=synth.events,
-    )
+    recording = synth.as_recording()
     # Catch to catch: the handle nearest the flywheel, the minima along -x.
     detection = cycles_from_marker(recording, "HANDLE", "-x")
     return normalise_cycles(recording.positions_mm, detection.cycles), synth.labels

@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from services.analysis.pipeline import Analysis, analyse_with_curves
-from services.c3d.labels import match_keys
 from services.c3d.recording import Recording
 from services.options import parse_options
 from services.report.data import RecordingInfo, ReportInput
@@ -38,15 +37,7 @@ WHEN = datetime(2026, 12, 17, 12, 0, tzinfo=UTC)
 
 def _rower(spm: float, seed: int, **kwargs: Any) -> Recording:
     synth = synth_rowing(strokes=8, stroke_rate_spm=spm, seed=seed, **kwargs)
-    return Recording(
-        positions_mm=synth.positions_mm,
-        labels=synth.labels,
-        match_keys=match_keys(synth.labels),
-        rate_hz=synth.rate_hz,
-        first_frame=1,
-        units="mm",
-        events=synth.events,
-    )
+    return synth.as_recording()
 
 
 @pytest.fixture(scope="module")

@@ -211,15 +211,7 @@ def test_a_dtw_comparison_keeps_its_whole_path_in_the_curves_not_in_the_result()
 
 def _rower(seed: int, **kwargs: float) -> Recording:
     synth = synth_rowing(strokes=4, rate_hz=100.0, noise_mm=0.5, seed=seed, **kwargs)
-    return Recording(
-        positions_mm=synth.positions_mm,
-        labels=synth.labels,
-        match_keys=match_keys(synth.labels),
-        rate_hz=synth.rate_hz,
-        first_frame=1,
-        units="mm",
-        events=synth.events,
-    )
+    return synth.as_recording()
 
 
 # What c3dsim-2 stored (schema 1) for these two rowers with these options, kept as it was.
