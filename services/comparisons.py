@@ -16,10 +16,10 @@ from psycopg.types.json import Jsonb
 from sqlalchemy import Table, func, insert, literal, or_, select
 from sqlalchemy.orm import Session, make_transient_to_detached
 
-from services.comparison_lifecycle import ComparisonStatus
+from services.comparison_lifecycle import ComparisonStatus, transitions
 from services.comparison_results import get_result
 from services.comparison_runs import ALGORITHM_VERSION, INTERNAL_ERROR, run_comparison
-from services.db.models import ComparisonResultRow, ComparisonRow, RecordingRow, utcnow
+from services.db.models import ComparisonResultRow, ComparisonRow, RecordingRow
 from services.errors import InvalidOptions, InvalidSort, RecordingNotFound
 from services.options import ComparisonOptionsV2, parse_options, validate_options
 from services.options_fit import (
@@ -90,7 +90,13 @@ def create_comparison(
     if check:
         found = stored_recordings(session=session, tenant_id=tenant_id, recording_ids=pair)
         _check_fit(parsed, found, reference_id, candidate_id)
-    values = _queued(tenant_id, reference_id, candidate_id, validated, callback_url)
+    values = transitions.queued_row(
+        tenant_id=tenant_id,
+        reference_id=reference_id,
+        candidate_id=candidate_id,
+        options=validated,
+        callback_url=callback_url,
+    )
     owned = (
         select(func.count())
         .select_from(_RECORDINGS)
@@ -151,7 +157,13 @@ async def create_comparison_now(
     if check:
         found = await _stored_now(connection, tenant_id, pair)
         _check_fit(parsed, found, reference_id, candidate_id)
-    values = _queued(tenant_id, reference_id, candidate_id, validated, callback_url)
+    values = transitions.queued_row(
+        tenant_id=tenant_id,
+        reference_id=reference_id,
+        candidate_id=candidate_id,
+        options=validated,
+        callback_url=callback_url,
+    )
     params = {**values, "options": Jsonb(validated), "pair": pair, "owned": len(pair)}
     async with connection.cursor() as cursor:
         await cursor.execute(_INSERT_IF_OWNED, params, prepare=True)
@@ -187,27 +199,6 @@ def _check_fit(
     problems = option_problems(parsed, found[reference_id], found[candidate_id])
     if problems:
         raise InvalidOptions(problems)
-
-
-def _queued(
-    tenant_id: uuid.UUID,
-    reference_id: uuid.UUID,
-    candidate_id: uuid.UUID,
-    validated: dict[str, Any],
-    callback_url: str | None,
-) -> dict[str, Any]:
-    return {
-        "id": uuid.uuid4(),
-        "tenant_id": tenant_id,
-        "reference_id": reference_id,
-        "candidate_id": candidate_id,
-        "options": validated,
-        "options_schema_version": validated["schema_version"],
-        "status": ComparisonStatus.QUEUED,
-        "attempts": 0,
-        "callback_url": callback_url,
-        "created_at": utcnow(),
-    }
 
 
 def _as_inserted(values: dict[str, Any]) -> ComparisonRow:

@@ -14,7 +14,7 @@ from services.batches.errors import BatchTooLarge, InvalidBatch
 from services.batches.events import BATCH_COMPLETED, completed_event
 from services.batches.selections import ComparisonSelection, RecordingSelection, plain
 from services.c3d import ezc3d_backend, pyc3d_backend
-from services.comparison_lifecycle import FINAL, ComparisonStatus, transitions
+from services.comparison_lifecycle import FINAL, transitions
 from services.comparison_runs import ALGORITHM_VERSION
 from services.db.models import ComparisonRow, RecordingRow, utcnow
 from services.db.models_batches import BatchItemRow, BatchKind, BatchRow
@@ -80,18 +80,14 @@ def create_compare_batch(
     now = utcnow()
     batch = _new_batch(session, tenant_id, "compare", {"options": validated}, len(pairs))
     rows = [
-        {
-            "id": uuid.uuid4(),
-            "tenant_id": tenant_id,
-            "reference_id": reference_id,
-            "candidate_id": candidate_id,
-            "options": validated,
-            "options_schema_version": validated["schema_version"],
-            "status": ComparisonStatus.QUEUED,
-            "attempts": 0,
-            "callback_url": None,
-            "created_at": now,
-        }
+        transitions.queued_row(
+            tenant_id=tenant_id,
+            reference_id=reference_id,
+            candidate_id=candidate_id,
+            options=validated,
+            callback_url=None,
+            created_at=now,
+        )
         for reference_id, candidate_id in pairs
     ]
     if rows:

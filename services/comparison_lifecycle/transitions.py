@@ -92,6 +92,31 @@ def _listened(status: ComparisonStatus) -> Any:
 _LISTENED: Final = {status: _listened(status) for status in FINAL}
 
 
+def queued_row(
+    *,
+    tenant_id: uuid.UUID,
+    reference_id: uuid.UUID,
+    candidate_id: uuid.UUID,
+    options: dict[str, Any],
+    callback_url: str | None,
+    created_at: datetime | None = None,
+) -> dict[str, Any]:
+    """A new comparison's columns, queued (the one start of every comparison's life):
+    for a request's INSERT or a batch's many."""
+    return {
+        "id": uuid.uuid4(),
+        "tenant_id": tenant_id,
+        "reference_id": reference_id,
+        "candidate_id": candidate_id,
+        "options": options,
+        "options_schema_version": options["schema_version"],
+        "status": ComparisonStatus.QUEUED,
+        "attempts": 0,
+        "callback_url": callback_url,
+        "created_at": utcnow() if created_at is None else created_at,
+    }
+
+
 # Built once: constructing an UPDATE with two aliased joins costs more than
 # sending it. The values are bound per call.
 _CLAIM: Final = (
