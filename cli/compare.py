@@ -40,8 +40,10 @@ def run(args: argparse.Namespace) -> int:
     from cli.reading import read_recording
 
     # The files are read (in the reader's own process, see services.c3d.sandbox)
-    # while this process imports the analysis and loads its compiled kernel:
-    # on two cores the two overlap instead of adding up.
+    # while this process imports the analysis: on two cores the two overlap
+    # instead of adding up. One comparison runs on the kernel's numpy engine
+    # (services.indicators.kernel), the same bits as the compiled one without
+    # the second numba takes to import and load.
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="read") as pool:
         reading = pool.submit(
             lambda: [read_recording(args.reference), read_recording(args.candidate)]
@@ -49,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         # Imported on use: the analysis is the slow import, and --help or synth need none of it.
         from services.analysis.pipeline import analyse
         from services.errors import InvalidOptions
-        from services.indicators import NothingToCompare, warm_up
+        from services.indicators import NothingToCompare
         from services.options import parse_options
 
         try:
@@ -57,7 +59,6 @@ def run(args: argparse.Namespace) -> int:
         except InvalidOptions as exc:
             named = "; ".join(f"{e.field}: {e.message}" for e in exc.errors)
             raise BadInput(f"invalid options: {named}") from exc
-        warm_up()
         reference, candidate = reading.result()
     try:
         result = analyse(reference, candidate, options)

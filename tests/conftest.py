@@ -161,6 +161,22 @@ def corpus() -> Path:
     return CORPUS
 
 
+@pytest.fixture(params=["numpy", "numba"])
+def each_kernel_engine(request: pytest.FixtureRequest) -> Iterator[str]:
+    """Runs the test once on each engine of the indicators kernel, which must give the same bits.
+
+    A module opts in with ``pytestmark = pytest.mark.usefixtures("each_kernel_engine")``:
+    its tests then hold both the compiled loop (the worker's) and the numpy one (the CLI's)
+    to the same numbers, unchanged.
+    """
+    from services.indicators import kernel
+
+    before = kernel.current_engine()
+    kernel.use_engine(request.param)
+    yield request.param
+    kernel.use_engine(before)
+
+
 @pytest.fixture(scope="session")
 def postgres(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PostgresHandle]:
     """One real PostgreSQL for the run's database tests (the e2e stacks start their own)."""

@@ -13,6 +13,9 @@ from services.c3d.recording import Recording
 from services.indicators import compare
 from tests.conftest import CORPUS
 
+# Every test here, on each engine of the kernel (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("each_kernel_engine")
+
 
 def _pairs(corpus_dir: Path) -> list[tuple[str, str]]:
     with open(corpus_dir / "PAIRS.tsv", newline="") as f:

@@ -51,7 +51,9 @@ def test_help_imports_no_command_and_none_of_the_slow_libraries() -> None:
     assert loaded == set()
 
 
-def test_a_default_comparison_loads_none_of_scipys_slow_modules(corpus: Path) -> None:
+@pytest.fixture(scope="module")
+def loaded_by_a_default_comparison(corpus: Path) -> set[str]:
+    """The watched top-level modules a default ``c3dsim compare`` of two real files loads."""
     files = [str(corpus / SAMPLE / name) for name in ("Eb015pi.c3d", "Eb015vr.c3d")]
     loaded = _loaded_after(
         "import contextlib, io, cli\n"
@@ -59,8 +61,22 @@ def test_a_default_comparison_loads_none_of_scipys_slow_modules(corpus: Path) ->
         f"    code = cli.main(['compare', *{files!r}])\n"
         "assert code == 0"
     )
-    assert {_top_level(m) for m in loaded} & set(SLOW) == set()
-    assert "numpy" in {_top_level(m) for m in loaded}  # it did compare
+    found = {_top_level(m) for m in loaded}
+    assert "numpy" in found  # it did compare
+    return found
+
+
+def test_a_default_comparison_loads_none_of_scipys_slow_modules(
+    loaded_by_a_default_comparison: set[str],
+) -> None:
+    assert loaded_by_a_default_comparison & set(SLOW) == set()
+
+
+def test_a_default_comparison_runs_without_numba(loaded_by_a_default_comparison: set[str]) -> None:
+    # One comparison runs on the kernel's numpy engine (the same bits, see
+    # tests/test_kernel_engines.py): numba's import and its kernel's load would
+    # be most of the command's time.
+    assert "numba" not in loaded_by_a_default_comparison
 
 
 def _help_lines(parser: argparse.ArgumentParser) -> list[str]:

@@ -20,6 +20,9 @@ from services.indicators import (
     compare,
 )
 
+# Every test here, on each engine of the kernel (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("each_kernel_engine")
+
 AXES = ("x", "y", "z")
 
 

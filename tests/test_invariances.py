@@ -11,6 +11,9 @@ from services.c3d import read_c3d
 from services.c3d.write import write_c3d
 from services.indicators import compare
 
+# Every test here, on each engine of the kernel (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("each_kernel_engine")
+
 SAMPLE01 = "kineticstoolkit/data/c3d_test_suite/Sample01"
 
 

@@ -24,6 +24,9 @@ from services.c3d import read_c3d
 from services.c3d.recording import Recording
 from services.indicators import compare
 
+# Every test here, on each engine of the kernel (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("each_kernel_engine")
+
 FRAMES = 2982
 SOURCE = "c3dio/tests/c3d_org_samples/sample_34/AlbertoINT.c3d"  # 4921 frames, 40 markers, no gaps
 

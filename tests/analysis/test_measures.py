@@ -13,6 +13,9 @@ from services.analysis.measures import COMPLEX, NO_SAMPLES, pooled_only, wavefor
 from services.c3d.recording import FileInfo, Recording
 from services.indicators import compare
 
+# Every test here, on each engine of the kernel (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("each_kernel_engine")
+
 AXES = ("x", "y", "z")
 F = 100  # frames per cycle in the synthetic curves
 PERIODS = 2  # full periods of every sine over a cycle

@@ -12,6 +12,9 @@ from services.c3d.load import load_recording
 from services.indicators.errors import NoOverlappingSamples
 from tests.conftest import CORPUS
 
+# Every test here, on each engine of the kernel (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("each_kernel_engine")
+
 REAL = CORPUS / "gaitalytics/tests/treadmill_events.c3d"
 
 
