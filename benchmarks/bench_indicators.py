@@ -6,7 +6,9 @@ Builds a pair of 3000-frame x 50-marker recordings with ~5% of samples missing
 (occlusions of 5 to 30 frames, as gaps come in real captures; a line with
 independent single-frame gaps, the branch predictor's worst case, follows),
 warms the JIT, and times, each as the median of many ``perf_counter`` runs:
-``compare()``, ``compare().to_dict()``, and the compiled kernel alone. Then the
+``compare()``, ``compare().to_dict()``, and the compiled kernel alone, then
+the kernel's numpy engine alone (a one-off command's, the same bits; its
+ratio to the compiled one), with a check that the two agree bit for bit. Then the
 paper's two C# loops (one for MSE, one for r), transliterated to plain Python
 with the same skip of missing samples, a few runs, and checks that both give
 the same numbers to 1e-9. Also times JIT compilation in fresh processes, with
@@ -31,7 +33,7 @@ import numpy as np
 
 from services.c3d.recording import FileInfo, Recording
 from services.indicators import compare, warm_up
-from services.indicators.kernel import kernel_input, marker_sums
+from services.indicators.kernel import kernel_input, marker_sums, use_engine
 from services.indicators.matching import pair_markers
 
 FRAMES, MARKERS = 3000, 50
@@ -231,6 +233,16 @@ def main() -> int:
     t_compare = timed(lambda: compare(reference, candidate), args.runs)
     t_dict = timed(lambda: compare(reference, candidate).to_dict(), args.runs)
     t_kernel = timed(lambda: marker_sums(x, y, *columns, FRAMES), args.runs)
+    compiled = marker_sums(x, y, *columns, FRAMES)
+    use_engine("numpy")
+    t_numpy = timed(lambda: marker_sums(x, y, *columns, FRAMES), max(args.runs // 10, 5))
+    vectorised = marker_sums(x, y, *columns, FRAMES)
+    use_engine("numba")
+    same_bits = all(
+        np.ascontiguousarray(getattr(compiled, f)).tobytes()
+        == np.ascontiguousarray(getattr(vectorised, f)).tobytes()
+        for f in compiled.__dataclass_fields__
+    )
     iid = make_pair(seed=1, runs=False)
     t_iid = timed(lambda: compare(*iid), args.runs)
     plain: list[tuple[float, float]] = []
@@ -239,6 +251,11 @@ def main() -> int:
     print(describe("compare()", t_compare))
     print(describe("compare().to_dict()", t_dict))
     print(describe("kernel alone (marker_sums)", t_kernel))
+    print(describe("kernel alone, numpy engine", t_numpy))
+    print(
+        f"numpy engine / compiled: {statistics.median(t_numpy) / statistics.median(t_kernel):.1f}x;"
+        f" the same bits: {'yes' if same_bits else 'NO'}"
+    )
     print(describe("compare(), independent gaps", t_iid))
     print(describe("plain Python, paper's loops", t_plain))
     median_compare = statistics.median(t_compare)
@@ -260,7 +277,7 @@ def main() -> int:
         f"target: compare() median {median_compare * 1e3:.3f} ms <= {TARGET_MS:g} ms: "
         f"{'MET' if met else 'NOT MET'}"
     )
-    return 0 if agree else 1
+    return 0 if agree and same_bits else 1
 
 
 if __name__ == "__main__":

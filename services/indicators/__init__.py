@@ -2,8 +2,9 @@
 
 ``compare(reference, candidate)`` returns a ``ComparisonResult`` (the paper's
 numbers, schema-1 shape; the service's own result is
-``services.results.model.ComparisonResult``). ``warm_up()`` compiles the numba
-kernel ahead of the first comparison.
+``services.results.model.ComparisonResult``). ``warm_up()`` loads the compiled
+kernel (numba) ahead of the first comparison and makes the process use it; until
+then the kernel runs on numpy, with the same bits (``kernel``'s docstring).
 """
 
 from services.indicators.comparison import compare

@@ -3,21 +3,24 @@
 What ``kernel_numba`` adds up one frame at a time, this takes from whole arrays,
 in the same order, so that the two give bit-for-bit the same ``MarkerSums``:
 
-* Every sum is a running total in frame order (``np.add.accumulate``, whose
-  every step is ``total + next``), never ``np.sum``, whose order numpy does not
-  promise (pairwise along a contiguous axis, which rounds differently). A sample that does not count
-  adds +0.0 (which changes no total: an in-order total starting at +0.0 is never
-  -0.0), and the finished totals get +0.0 once, as the loop's start from +0.0
-  would give them (an accumulation starting at -0.0 can end at -0.0).
+* Every sum is a running total in frame order, ``total += row`` from +0.0 one
+  frame at a time over every (marker, axis) at once, never ``np.sum``, whose
+  order numpy does not promise (pairwise along a contiguous axis, which rounds
+  differently). A sample that does not count adds +0.0, which changes no
+  total: an in-order total starting at +0.0 is never -0.0.
 * The terms are the loop's own expressions, elementwise: ``x - y`` then its
   square, ``x - m`` with ``m = S / N``, no fused multiply-add in either.
 * Range and "never moves" come from the maximum and minimum over the counted
   frames, which are exact whatever order numpy takes them in.
 
-For a one-off comparison (the CLI) this costs milliseconds more than the
-compiled loop and saves the second numba takes to import and load. Memory: a
-few ``(frames, matched, 3)`` float64 temporaries, which a compared pair's
-positions already are.
+* The range's max - min gets +0.0, as the loop's does implicitly: where both
+  are zeros of different signs (an axis that is 0 throughout), numpy may pick
+  either zero, the loop always the first counted one.
+
+Speed (benchmarks/bench_indicators.py): about 25 ms at 3000 frames x 50
+markers, where the compiled loop takes 2 ms; for a one-off comparison (the CLI)
+that is far less than the 0.5-1 s numba takes to import and load. Memory: the
+pass's terms, 4 x (3 x frames x matched) float64 (14 MB at 3000 x 50).
 """
 
 from __future__ import annotations
@@ -27,25 +30,40 @@ import numpy as np
 from services.indicators.rounding import flat_floor
 
 
-def _in_order_total(terms: np.ndarray) -> np.ndarray:
-    """Σ over axis 0 of ``terms``, added one index after another from +0.0."""
-    if terms.shape[0] == 0:
-        return np.zeros(terms.shape[1:])
-    total: np.ndarray = np.add.accumulate(terms, axis=0)[-1] + 0.0
+def _in_order_total(terms: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Σ over ``axis`` of ``terms``, added one index after another from +0.0, as the loop does.
+
+    A Python loop over the frames, each one vectorised addition over everything
+    else: in order by construction, and 15 times faster than
+    ``np.add.accumulate`` (which also promises the order) at 3000 x 50 markers.
+    """
+    rows = np.moveaxis(terms, axis, 0)
+    total = np.zeros(rows.shape[1:])
+    for row in rows:
+        total += row
     return total
 
 
-def _per_cycle(values: np.ndarray, cycles: int) -> np.ndarray:
-    """``(frames, ...)`` as ``(per, cycles, ...)``: frame ``g * per + k`` at ``[k, g]``."""
-    return np.swapaxes(values.reshape(cycles, values.shape[0] // cycles, *values.shape[1:]), 0, 1)
-
-
-def _counted_range(x: np.ndarray, counted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Max and min over axis 0 of ``x`` where ``counted`` (-inf and inf where none counts)."""
+def _counted_range(x: np.ndarray, counted: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Max and min over ``axis`` of ``x`` where ``counted`` (-inf and inf where none counts)."""
     return (
-        np.where(counted, x, -np.inf).max(axis=0, initial=-np.inf),
-        np.where(counted, x, np.inf).min(axis=0, initial=np.inf),
+        np.where(counted, x, -np.inf).max(axis=axis, initial=-np.inf),
+        np.where(counted, x, np.inf).min(axis=axis, initial=np.inf),
     )
+
+
+def _axes_last(array: np.ndarray) -> np.ndarray:
+    """``(..., 3, m)`` as the C-ordered ``(..., m, 3)`` the compiled loop returns."""
+    return np.ascontiguousarray(np.swapaxes(array, -1, -2))
+
+
+def _means(raw: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """m_x, m_y ``(..., 3, m)`` = S / N from pass 1's ``(..., 4, 3, m)`` sums; 0 where N = 0."""
+    n = np.broadcast_to(counts[..., None, :], raw[..., 0, :, :].shape)
+    seen = n > 0
+    mean_x = np.divide(raw[..., 0, :, :], n, out=np.zeros(n.shape), where=seen)
+    mean_y = np.divide(raw[..., 1, :, :], n, out=np.zeros(n.shape), where=seen)
+    return mean_x, mean_y
 
 
 def two_pass_sums(
@@ -56,98 +74,132 @@ def two_pass_sums(
     frames: int,
     cycles: int,
 ) -> tuple[np.ndarray, ...]:
-    """The arrays of ``MarkerSums``, in its field order, for inputs ``marker_sums`` checked."""
+    """The arrays of ``MarkerSums``, in its field order, for inputs ``marker_sums`` checked.
+
+    Internally axis before marker, ``(frames, 3, m)``, so that every operation
+    runs over runs of m contiguous values rather than triples.
+    """
     m = x_columns.shape[0]
     g_count = max(cycles, 1)
-    split = g_count > 1
-    x = x_mm[:frames, x_columns]  # (n, m, 3)
-    y = y_mm[:frames, y_columns]
-    ok = np.isfinite(x).all(axis=2) & np.isfinite(y).all(axis=2)  # (n, m): counted
-    okk = ok[:, :, None]
+    x = np.ascontiguousarray(np.swapaxes(x_mm[:frames, x_columns], 1, 2))  # (n, 3, m)
+    y = np.ascontiguousarray(np.swapaxes(y_mm[:frames, y_columns], 1, 2))
+    ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)  # (n, m): counted
+    left_out = ~ok[:, None, None, :]
+    # Pass 1: [x | y | (x - y)² | |x - y|] per frame, 0 where it does not count.
+    terms = np.empty((frames, 4, 3, m))
+    terms[:, 0] = x
+    terms[:, 1] = y
     with np.errstate(invalid="ignore", over="ignore"):
-        # Pass 1: [x | y | (x - y)² | |x - y|] per frame, 0 where the frame does not count.
-        d = x - y
-        terms = np.where(okk[..., None], np.stack((x, y, d * d, np.abs(d)), axis=2), 0.0)
-    counts = ok.sum(axis=0, dtype=np.int64)
-    raw = _in_order_total(terms)  # (m, 4, 3)
-    mean = np.zeros((m, 6))
-    seen = counts > 0
-    mean[seen] = raw[seen, :2].reshape(-1, 6) / counts[seen, None]
-    x_max, x_min = _counted_range(x, okk)
+        d = np.subtract(x, y, out=terms[:, 2])
+        np.absolute(d, out=terms[:, 3])
+        np.multiply(d, d, out=d)
+    np.copyto(terms, 0.0, where=left_out)
+    counts = ok.sum(axis=0, dtype=np.int64)  # (m,)
+    raw = _in_order_total(terms)  # (4, 3, m)
+    mean_x, mean_y = _means(raw, counts)
+    counted = ok[:, None, :]
+    x_max, x_min = _counted_range(x, counted, axis=0)  # (3, m)
+    y_max, y_min = _counted_range(y, counted, axis=0)
     with np.errstate(invalid="ignore"):
-        # The loop's max - min (+0.0 where both are zeros of either sign, as there).
-        rom = np.where(seen[:, None], x_max - x_min + 0.0, 0.0)
+        # The loop's max - min: +0.0 also where both are zeros, of either sign.
+        rom = np.where(counts > 0, x_max - x_min + 0.0, 0.0)
+    centred = _centred_sums(x, y, left_out, mean_x, mean_y, axis=0)  # (3, 3, m)
+    _settle_flat(centred, counts, mean_x, mean_y, x_max == x_min, y_max == y_min)
 
-    centred = _centred_sums(x, y, okk, mean[None, :, :3], mean[None, :, 3:])  # (m, 3, 3)
-    x_flat = x_max == x_min  # the reference never moves over its counted frames
-    y_max, y_min = _counted_range(y, okk)
-    _settle_flat(centred, counts, mean, x_flat, y_max == y_min)
-
-    sums = np.stack((raw[:, 2], centred[:, 0], centred[:, 1], centred[:, 2]))  # (4, m, 3)
-    abs_diff = raw[:, 3].copy()
-    if not split:
+    sums = _axes_last(np.stack((raw[2], *centred)))  # (4, m, 3)
+    abs_diff = _axes_last(raw[3])
+    means = np.concatenate((_axes_last(mean_x), _axes_last(mean_y)), axis=-1)  # (m, 6)
+    if g_count == 1:
         # One cycle: its sums are the whole run's (the same numbers, not recomputed).
         cycle_sums = np.stack((sums[0], abs_diff, *sums[1:]))[:, None]
-        return counts, sums, abs_diff, rom, mean, counts[None].copy(), cycle_sums, mean[None].copy()
+        return (
+            counts,
+            sums,
+            abs_diff,
+            _axes_last(rom),
+            means,
+            counts[None].copy(),
+            cycle_sums,
+            means[None].copy(),
+        )
 
     # The same per cycle, each cycle's frames in order, centred on its own means.
-    terms_g = _per_cycle(terms, g_count)  # (per, G, m, 4, 3)
-    ok_g = _per_cycle(okk, g_count)  # (per, G, m, 1)
-    x_g, y_g = _per_cycle(x, g_count), _per_cycle(y, g_count)
-    cycle_counts = ok_g[..., 0].sum(axis=0, dtype=np.int64)  # (G, m)
-    cycle_raw = _in_order_total(terms_g)  # (G, m, 4, 3)
-    cycle_mean = np.zeros((g_count, m, 6))
-    seen_g = cycle_counts > 0
-    cycle_mean[seen_g] = cycle_raw[seen_g, :2].reshape(-1, 6) / cycle_counts[seen_g, None]
+    per = frames // g_count
+    terms_g = terms.reshape(g_count, per, 4, 3, m)
+    x_g, y_g = x.reshape(g_count, per, 3, m), y.reshape(g_count, per, 3, m)
+    ok_g = ok.reshape(g_count, per, m)
+    cycle_counts = ok_g.sum(axis=1, dtype=np.int64)  # (G, m)
+    cycle_raw = _in_order_total(terms_g, axis=1)  # (G, 4, 3, m)
+    cycle_mean_x, cycle_mean_y = _means(cycle_raw, cycle_counts)  # (G, 3, m)
+    left_out_g = ~ok_g[:, :, None, None, :]
     cycle_centred = _centred_sums(
-        x_g, y_g, ok_g, cycle_mean[None, :, :, :3], cycle_mean[None, :, :, 3:]
-    )  # (G, m, 3, 3)
-    gx_max, gx_min = _counted_range(x_g, ok_g)
-    gy_max, gy_min = _counted_range(y_g, ok_g)
-    _settle_flat(cycle_centred, cycle_counts, cycle_mean, gx_max == gx_min, gy_max == gy_min)
-    cycle_sums = np.stack(
-        (
-            cycle_raw[..., 2, :],
-            cycle_raw[..., 3, :],
-            cycle_centred[..., 0, :],
-            cycle_centred[..., 1, :],
-            cycle_centred[..., 2, :],
+        x_g, y_g, left_out_g, cycle_mean_x[:, None], cycle_mean_y[:, None], axis=1
+    )  # (G, 3, 3, m)
+    gx_max, gx_min = _counted_range(x_g, ok_g[:, :, None, :], axis=1)
+    gy_max, gy_min = _counted_range(y_g, ok_g[:, :, None, :], axis=1)
+    _settle_flat(
+        cycle_centred, cycle_counts, cycle_mean_x, cycle_mean_y, gx_max == gx_min, gy_max == gy_min
+    )
+    cycle_sums = _axes_last(
+        np.stack(
+            (
+                cycle_raw[:, 2],
+                cycle_raw[:, 3],
+                cycle_centred[:, 0],
+                cycle_centred[:, 1],
+                cycle_centred[:, 2],
+            )
         )
     )  # (5, G, m, 3)
-    return counts, sums, abs_diff, rom, mean, cycle_counts, cycle_sums, cycle_mean
+    cycle_means = np.concatenate((_axes_last(cycle_mean_x), _axes_last(cycle_mean_y)), axis=-1)
+    return counts, sums, abs_diff, _axes_last(rom), means, cycle_counts, cycle_sums, cycle_means
 
 
 def _centred_sums(
-    x: np.ndarray, y: np.ndarray, ok: np.ndarray, mean_x: np.ndarray, mean_y: np.ndarray
+    x: np.ndarray,
+    y: np.ndarray,
+    left_out: np.ndarray,
+    mean_x: np.ndarray,
+    mean_y: np.ndarray,
+    axis: int,
 ) -> np.ndarray:
-    """Pass 2: [C_xy | C_xx | C_yy] over axis 0, centred on the means given (broadcast)."""
+    """Pass 2: [C_xy | C_xx | C_yy] summed over the frames ``axis``, around the means given.
+
+    ``x``, ``y``: ``(..., 3, m)``; the means broadcast against them; ``left_out``
+    against the ``(..., 3 [sum], 3, m)`` terms.
+    """
+    terms = np.empty((*x.shape[:-2], 3, *x.shape[-2:]))
     with np.errstate(invalid="ignore", over="ignore"):
-        p = x - mean_x
-        q = y - mean_y
-        terms = np.where(ok[..., None], np.stack((p * q, p * p, q * q), axis=-2), 0.0)
-    return _in_order_total(terms)
+        p = np.subtract(x, mean_x, out=terms[..., 1, :, :])
+        q = np.subtract(y, mean_y, out=terms[..., 2, :, :])
+        np.multiply(p, q, out=terms[..., 0, :, :])
+        np.multiply(p, p, out=p)
+        np.multiply(q, q, out=q)
+    np.copyto(terms, 0.0, where=left_out)
+    return _in_order_total(terms, axis=axis)
 
 
 def _settle_flat(
     centred: np.ndarray,
     counts: np.ndarray,
-    mean: np.ndarray,
+    mean_x: np.ndarray,
+    mean_y: np.ndarray,
     x_never_moves: np.ndarray,
     y_never_moves: np.ndarray,
 ) -> None:
-    """Zero, in place, the centred sums of the axes that never move (see kernel_numba).
+    """Zero, in place, the centred sums of the axes that never move (as ``kernel_numba`` does).
 
     A marker axis that never moves has centred sums of pure rounding, which
     would turn its undefined r = 0/0 into an arbitrary number. ``centred``:
-    ``(..., 3, 3)`` [C_xy | C_xx | C_yy] by axis, ``counts`` and ``mean`` the
-    matching ``(...)`` and ``(..., 6)``; the scans exact (max == min).
+    ``(..., 3, 3, m)`` [C_xy | C_xx | C_yy] by axis; ``counts`` ``(..., m)``; the
+    means and the exact scans (max == min over the counted frames) ``(..., 3, m)``.
     """
-    n = counts[..., None].astype(np.float64)
+    n = counts[..., None, :].astype(np.float64)
     with np.errstate(invalid="ignore", over="ignore"):
-        x_flat = (centred[..., 1, :] <= flat_floor(n, mean[..., :3])) & x_never_moves
-        y_flat = (centred[..., 2, :] <= flat_floor(n, mean[..., 3:])) & y_never_moves
-    x_flat &= counts[..., None] > 0
-    y_flat &= counts[..., None] > 0
-    centred[..., 0, :][x_flat | y_flat] = 0.0
-    centred[..., 1, :][x_flat] = 0.0
-    centred[..., 2, :][y_flat] = 0.0
+        x_flat = (centred[..., 1, :, :] <= flat_floor(n, mean_x)) & x_never_moves
+        y_flat = (centred[..., 2, :, :] <= flat_floor(n, mean_y)) & y_never_moves
+    x_flat &= n > 0
+    y_flat &= n > 0
+    centred[..., 0, :, :][x_flat | y_flat] = 0.0
+    centred[..., 1, :, :][x_flat] = 0.0
+    centred[..., 2, :, :][y_flat] = 0.0
