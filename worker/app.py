@@ -57,6 +57,13 @@ _services: WorkerServices | None = None
 
 def _open() -> WorkerServices:
     assert settings.database_url is not None and settings.redis_url is not None
+    # The compiled indicators kernel, loaded before the first task and chosen for
+    # this process (until then the kernel runs on numpy: the same bits, 14x the
+    # time). Here, not only in _init_child: a non-forking pool never sends
+    # worker_process_init.
+    from services.indicators import warm_up
+
+    warm_up()
     # A child runs one task at a time: one connection, and one spare.
     engine = make_engine(settings.database_url, pool_size=1, max_overflow=1)
     return WorkerServices(
@@ -92,10 +99,6 @@ def _configure_logging(**_: Any) -> None:
 def _init_child(**_: Any) -> None:
     global _services
     _services = _open()
-    # Compile (or load from cache) the indicators kernel before the first task.
-    from services.indicators import warm_up
-
-    warm_up()
     log.info("worker child ready")
 
 
