@@ -21,10 +21,12 @@ SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
 # The slow imports: SQLAlchemy (only `keys` needs it), scipy's signal, interpolate
 # and fft (filters, gap filling, lag search: options a default comparison does not use).
 SLOW = ("sqlalchemy", "scipy.signal", "scipy.interpolate", "scipy.fft", "scipy.stats")
+# Also watched (a SLOW submodule counts as itself, any other scipy module as "scipy").
+_ALSO_WATCHED = ("numpy", "numba", "scipy")
 
 
 def _loaded_after(code: str) -> set[str]:
-    """The slow modules (and numpy, numba) loaded once ``code`` has run in a new interpreter."""
+    """The watched modules loaded once ``code`` has run in a new interpreter."""
     script = f"import sys\n{code}\nprint(__import__('json').dumps(sorted(sys.modules)))\n"
     # A main guard: the reader's fork server imports __main__ again.
     program = "if __name__ == '__main__':\n" + "".join(
@@ -34,12 +36,12 @@ def _loaded_after(code: str) -> set[str]:
         [sys.executable, "-c", program], cwd=REPO, capture_output=True, text=True, check=True
     )
     modules = json.loads(done.stdout.splitlines()[-1])
-    watched = (*SLOW, "numpy", "numba")
+    watched = (*SLOW, *_ALSO_WATCHED)
     return {m for m in modules if any(m == w or m.startswith(w + ".") for w in watched)}
 
 
 def _top_level(m: str) -> str:
-    return next(w for w in (*SLOW, "numpy", "numba") if m == w or m.startswith(w + "."))
+    return next(w for w in (*SLOW, *_ALSO_WATCHED) if m == w or m.startswith(w + "."))
 
 
 def test_help_imports_no_command_and_none_of_the_slow_libraries() -> None:
@@ -77,6 +79,8 @@ def test_a_default_comparison_runs_without_numba(loaded_by_a_default_comparison:
     # tests/test_kernel_engines.py): numba's import and its kernel's load would
     # be most of the command's time.
     assert "numba" not in loaded_by_a_default_comparison
+    # Nor scipy at all: numba's import was what pulled in scipy.linalg (0.3 s).
+    assert "scipy" not in loaded_by_a_default_comparison
 
 
 def _help_lines(parser: argparse.ArgumentParser) -> list[str]:
