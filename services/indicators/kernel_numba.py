@@ -7,9 +7,9 @@ the compiler reorder the sums or fuse a product into an addition), sums taken in
 frame order as a plain loop would: ``kernel_numpy`` takes them in the same order
 and so gets the same bits.
 
-Importing numba and loading this loop from its on-disk cache costs about a
-second, which a long-lived worker pays once and a one-off command need not (see
-``kernel.use_engine``). The cache is keyed on this file only: a change to
+Importing numba and loading this loop from its on-disk cache costs 0.5 s or
+more (at load 2.5; seconds on a busier machine), which a long-lived worker pays
+once and a one-off command need not (see ``kernel.use_engine``). The cache is keyed on this file only: a change to
 ``rounding.flat_floor``, which the loop inlines, needs the cache cleared
 (``NUMBA_CACHE_DIR``, or ``__pycache__/kernel_numba.*.nbi``/``.nbc``).
 """
