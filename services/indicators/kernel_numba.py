@@ -9,9 +9,10 @@ and so gets the same bits.
 
 Importing numba and loading this loop from its on-disk cache costs 0.5 s or
 more (at load 2.5; seconds on a busier machine), which a long-lived worker pays
-once and a one-off command need not (see ``kernel.use_engine``). The cache is keyed on this file only: a change to
-``rounding.flat_floor``, which the loop inlines, needs the cache cleared
-(``NUMBA_CACHE_DIR``, or ``__pycache__/kernel_numba.*.nbi``/``.nbc``).
+once and a one-off command need not (see ``kernel.use_engine``). The cache is
+keyed on this file only: a change to ``rounding.flat_floor``, which the loop
+inlines, needs the cache cleared (``NUMBA_CACHE_DIR``, or
+``__pycache__/kernel_numba.*.nbi``/``.nbc``).
 """
 
 from __future__ import annotations
