@@ -11,7 +11,7 @@ accepted; it means exactly the paper (no resampling, every point kept).
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import (
     AfterValidator,
@@ -139,6 +139,14 @@ class RowingOptions(_Options):
     handle: _Label | None = None
 
 
+class SpmOptions(_Options):
+    """Statistical Parametric Mapping of each marker's cycles (``services.analysis.spm``)."""
+
+    # Above 0.5 a two-tailed test's half-alpha threshold would fall below the median.
+    alpha: Annotated[float, Strict()] = Field(default=0.05, gt=0, le=0.5, allow_inf_nan=False)
+    test: Literal["hotellings2", "ttest2"] = "hotellings2"
+
+
 class WindowOptions(_Options):
     start_s: Annotated[float, Strict()] | None = Field(
         default=None, ge=0, le=MAX_SECONDS, allow_inf_nan=False
@@ -157,24 +165,50 @@ class WindowsOptions(_Options):
     candidate: WindowOptions = WindowOptions()
 
 
-# _one_time_alignment below, for JSON Schema: not a cycle mode together with a
-# lag or DTW alignment.
-_ONE_TIME_ALIGNMENT: dict[str, Any] = {
-    "not": {
-        "required": ["cycles", "time"],
-        "properties": {
-            "cycles": {
-                "required": ["mode"],
-                "properties": {"mode": {"enum": ["auto", "events", "marker", "whole"]}},
-            },
-            "time": {"required": ["mode"], "properties": {"mode": {"enum": ["lag", "dtw"]}}},
+# The cycle modes that find cycles: "whole" is one per recording, "none" none.
+_CYCLE_FINDING: Final = ("auto", "events", "marker")
+# _one_time_alignment and _spm_needs_cycles below, for JSON Schema: not a cycle
+# mode together with a lag or DTW alignment; spm only with cycles or rowing.
+_CROSS_FIELD_RULES: dict[str, Any] = {
+    "allOf": [
+        {
+            "not": {
+                "required": ["cycles", "time"],
+                "properties": {
+                    "cycles": {
+                        "required": ["mode"],
+                        "properties": {"mode": {"enum": ["auto", "events", "marker", "whole"]}},
+                    },
+                    "time": {
+                        "required": ["mode"],
+                        "properties": {"mode": {"enum": ["lag", "dtw"]}},
+                    },
+                },
+            }
         },
-    }
+        {
+            "if": {"required": ["spm"], "properties": {"spm": {"not": {"type": "null"}}}},
+            "then": {
+                "anyOf": [
+                    {
+                        "required": ["cycles"],
+                        "properties": {
+                            "cycles": {
+                                "required": ["mode"],
+                                "properties": {"mode": {"enum": list(_CYCLE_FINDING)}},
+                            }
+                        },
+                    },
+                    {"required": ["rowing"], "properties": {"rowing": {"not": {"type": "null"}}}},
+                ]
+            },
+        },
+    ]
 }
 
 
 class ComparisonOptionsV2(_Options):
-    model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra=_ONE_TIME_ALIGNMENT)
+    model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra=_CROSS_FIELD_RULES)
 
     schema_version: Literal[2] = 2
     preprocess: PreprocessOptions = PreprocessOptions()
@@ -185,6 +219,11 @@ class ComparisonOptionsV2(_Options):
     space: SpaceOptions = SpaceOptions()
     # Declared after time and cycles: its validator reads them.
     rowing: RowingOptions | None = None
+    # Declared after cycles and rowing: its validator reads them.
+    spm: SpmOptions | None = None
+    # Each marker's offset, gain, timing and shape (services.analysis.decomposition):
+    # always with cycles; without, on request (it adds a lag search per marker).
+    difference: Annotated[bool, Strict()] = False
 
     @field_validator("cycles")
     @classmethod
@@ -217,6 +256,20 @@ class ComparisonOptionsV2(_Options):
                 f"rowing compares stroke by stroke: time.mode must be 'none', not {time.mode!r}"
             )
         return rowing
+
+    @field_validator("spm")
+    @classmethod
+    def _spm_needs_cycles(cls, spm: SpmOptions | None, info: ValidationInfo) -> SpmOptions | None:
+        if spm is None or "cycles" not in info.data or "rowing" not in info.data:
+            return spm  # an invalid cycles or rowing is named already
+        cycles, rowing = info.data["cycles"], info.data["rowing"]
+        # SPM tests one group of cycles against another: "whole" gives one per recording.
+        if rowing is None and cycles.mode not in _CYCLE_FINDING:
+            raise ValueError(
+                f"spm compares cycles: it needs cycles.mode 'auto', 'events' or 'marker' "
+                f"(or rowing), not cycles.mode {cycles.mode!r}"
+            )
+        return spm
 
 
 ComparisonOptions = ComparisonOptionsV2

@@ -53,6 +53,18 @@ def test_schema_1_is_stored_as_sent_and_runs_as_the_exact_paper(raw: dict[str, A
         ({"rowing": {"oar": "OAR"}}, "rowing.oar"),
         ({"rowing": {}, "cycles": {"mode": "marker"}}, "rowing"),
         ({"rowing": {}, "time": {"mode": "dtw"}}, "rowing"),
+        ({"spm": {}}, "spm"),
+        ({"spm": {"alpha": 0.05}, "cycles": {"mode": "whole"}}, "spm"),
+        ({"spm": {}, "cycles": {"mode": "none"}}, "spm"),
+        ({"spm": {"alpha": 0}, "cycles": {"mode": "auto"}}, "spm.alpha"),
+        ({"spm": {"alpha": 0.6}, "cycles": {"mode": "auto"}}, "spm.alpha"),
+        ({"spm": {"alpha": True}, "cycles": {"mode": "auto"}}, "spm.alpha"),
+        ({"spm": {"alpha": "0.05"}, "cycles": {"mode": "auto"}}, "spm.alpha"),
+        ({"spm": {"test": "anova1"}, "cycles": {"mode": "auto"}}, "spm.test"),
+        ({"spm": {"tails": 1}, "cycles": {"mode": "auto"}}, "spm.tails"),
+        ({"spm": {}, "cycles": {"mode": "bogus"}}, "cycles.mode"),
+        ({"difference": "yes"}, "difference"),
+        ({"difference": 1}, "difference"),
     ],
 )
 def test_a_bad_value_is_refused_naming_it(raw: dict[str, Any], field: str) -> None:
@@ -91,3 +103,19 @@ def test_rowing_takes_the_cycles_points_and_pairing_and_its_handle() -> None:
     )
     found = parse_options({"rowing": {}}).rowing
     assert found == parse_options({"rowing": {"handle": None}}).rowing
+
+
+def test_spm_takes_cycles_or_rowing_and_difference_is_a_flag() -> None:
+    assert parse_options({}).spm is None and parse_options({}).difference is False
+    for raw in (
+        {"spm": {}, "cycles": {"mode": "auto"}},
+        {"spm": {"test": "ttest2"}, "cycles": {"mode": "events"}},
+        {"spm": {"alpha": 0.5}, "cycles": {"mode": "marker", "marker": "HANDLE"}},
+        {"spm": {"alpha": 0.01}, "rowing": {}},
+    ):
+        stored = validate_options(raw)
+        assert validate_options(stored) == stored
+    spm = parse_options({"spm": {}, "cycles": {"mode": "auto"}}).spm
+    assert spm is not None and (spm.alpha, spm.test) == (0.05, "hotellings2")
+    assert parse_options({"spm": None}).spm is None
+    assert parse_options({"difference": True}).difference is True
