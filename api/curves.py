@@ -1,7 +1,8 @@
 """``/v1/comparisons/{id}/curves``: the bulky arrays kept out of the result.
 
-Each recording's mean cycle per marker (cycles mode) and the full DTW path
-(time mode ``dtw``), as JSON (coordinates to 0.01 mm) or, with
+Each recording's mean cycle per marker (cycles mode), the full DTW path
+(time mode ``dtw``), each rowing stroke's values and each marker's SPM statistic
+(the ``spm`` option), as JSON (coordinates to 0.01 mm) or, with
 ``?format=npz``, as the stored float32 ``.npz`` itself. 404 (problem+json)
 for an unknown comparison and for one whose result has no curves.
 """
@@ -45,12 +46,23 @@ class RowingStrokeValues(BaseModel):
     candidate: dict[str, list[float | None]]
 
 
+class SpmStatistic(BaseModel):
+    statistic: Literal["T2", "t"] = Field(description="hotellings2: T²; ttest2: t per axis")
+    points: int = Field(description="0 % at the first point, 100 % at the last")
+    markers: dict[str, list[float | None] | list[list[float | None]]] = Field(
+        description="label -> T² per point, or [x, y, z] t per point; null: not tested"
+    )
+
+
 class CurvesOut(BaseModel):
     labels: list[str] = Field(description="the markers, in the result's per_marker order")
     mean_cycle: MeanCycles | None = Field(description="mm, after spatial alignment")
     dtw_path: DtwPathPoints | None = Field(description="frames from each window's first")
     rowing_strokes: RowingStrokeValues | None = Field(
         default=None, description="rowing: each stroke's values; frames as compared"
+    )
+    spm_statistic: SpmStatistic | None = Field(
+        default=None, description="spm: each marker's statistic curve (the result's spm)"
     )
 
 
@@ -78,8 +90,9 @@ def _load(services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID)
     response_model=CurvesOut,
     summary="A comparison's curves: mean cycles and DTW path",
     description="What the result leaves out: each recording's mean cycle per marker (cycles "
-    "mode), the DTW path's frame pairs (time mode `dtw`) and each rowing stroke's values "
-    "(`rowing`). `format=npz` sends the stored float32 (rowing: float64) "
+    "mode), the DTW path's frame pairs (time mode `dtw`), each rowing stroke's values "
+    "(`rowing`) and each marker's SPM statistic curve (`spm`). `format=npz` sends the "
+    "stored float32 (rowing: float64) "
     "arrays as a NumPy `.npz` (`numpy.load(..., allow_pickle=False)`). 404 when the "
     "comparison has no result or its result has no curves (the result's `curves` says which).",
     responses={

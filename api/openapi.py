@@ -82,6 +82,7 @@ OPTIONS_EXAMPLES: Final[list[dict[str, Any]]] = [
         "markers": {"subset": ["LASI", "RASI", "LKNE", "RKNE"]},
         "window": {"reference": {"start_s": 0.5, "end_s": 4.0}},
     },
+    {"cycles": {"mode": "events"}, "spm": {"alpha": 0.05, "test": "hotellings2"}},
 ]
 
 _PROBLEM_REF: Final = {"$ref": "#/components/schemas/Problem"}

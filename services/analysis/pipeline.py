@@ -25,13 +25,21 @@ setting model points aside):
    (``services.analysis.measures``), from the one compiled kernel's sums
    (``services.indicators.kernel``): over the recordings themselves, through
    their paired columns, frame by frame; over the aligned stacks otherwise;
-   then per cycle from the same call's per-cycle sums.
+   then per cycle from the same call's per-cycle sums;
+8. where and how the two differ (``spm``, ``decomposition``): each recording's
+   own cycles, time-normalised and aligned in space as in step 6 (not the
+   reference's mean cycle that step 7 pairs with each candidate cycle), tested
+   by SPM (the ``spm`` option) and decomposed into offset, gain, timing and
+   shape (every result with cycles; without cycles on request, ``difference``,
+   from the recordings as paired in step 5, before any alignment: the timing is
+   itself the lag). Whether the common translation dominates the pooled r
+   (``progression``) is measured on what step 7 correlates, before step 6.
 
 With default options every step but 0 is the identity and the result's paper
 indicators, warnings and breakdowns are those of ``compare`` (the same sums)
 over the markers kept, to the result's 12 significant digits. The result is a
 ``services.results.model.ComparisonResult``; the bulky arrays (mean cycles,
-the DTW path) are ``services.results.curves.Curves`` beside it.
+the DTW path, the SPM statistic) are ``services.results.curves.Curves`` beside it.
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ from typing import Any, Final
 import numpy as np
 
 from services.analysis import cycles as cycle_detection
-from services.analysis import measures, signals, spatial, timing
+from services.analysis import decomposition, measures, progression, signals, spatial, spm, timing
 from services.analysis.assemble import indicator_sections, set_aside_section
 from services.analysis.errors import OptionsNotApplicable
 from services.analysis.marker_map import CONFIDENCE_THRESHOLD, MarkerMapping, auto_map_recordings
@@ -83,7 +91,9 @@ from services.results.rounding import significant, significant_one
 # (compact, reasons as codes, curves beside it), numbers to 12 digits.
 # c3dsim-4: model points set aside by default (``{}`` compares fewer points of
 # Vicon files with Plug-in Gait output), rowing strokes and marker auto-mapping.
-ALGORITHM_VERSION: Final = "c3dsim-4"
+# c3dsim-5: where and how the two differ (spm, difference) and the progression
+# flag in every result; no number of c3dsim-4 changes.
+ALGORITHM_VERSION: Final = "c3dsim-5"
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -205,8 +215,9 @@ def analyse_with_curves(
     cand_xyz = _columns(selection.candidate.positions_mm, pairs.candidate_columns)
 
     path = None
+    own = None
     if detections is not None:
-        ref_stack, cand_stack, pairing = _cycle_pairs(ref_xyz, cand_xyz, detections, options)
+        ref_stack, cand_stack, pairing, own = _cycle_pairs(ref_xyz, cand_xyz, detections, options)
         time_section: dict[str, Any] = {"mode": "cycles"}
     else:
         ref_aligned, cand_aligned, time_section, path = _align_time(
@@ -214,6 +225,8 @@ def analyse_with_curves(
         )
         ref_stack, cand_stack, pairing = ref_aligned[None], cand_aligned[None], None
 
+    # On what the pooled r correlates, before the space alignment that may remove it.
+    progressed = progression.progression(_flat(ref_stack), _flat(cand_stack))
     ref_stack, cand_stack, space_section = _align_space(
         ref_stack, cand_stack, options, weights, per_cycle=detections is not None
     )
@@ -223,20 +236,33 @@ def analyse_with_curves(
     warnings = reading_warnings(ref.recording, cand.recording)
     warnings += fields.pop("coverage_warnings")
     warnings += _warnings(ref, cand, options) + notes
+    warnings += _progression_warning(progressed)
 
     curves = None
     cycles = None
-    if detections is not None and pairing is not None:
+    tested = None
+    difference = None
+    if detections is not None and pairing is not None and own is not None:
         cycles = _cycles_section(sums, detections, pairing, weights, ref, cand, options)
+        ref_own, cand_own = _own_cycles_aligned(own, ref_stack, cand_stack, pairing, options)
+        difference = decomposition.decompose_cycles(ref_own, cand_own, pairs.labels)
+        if options.spm is not None:
+            tested = spm.spm_compare(
+                ref_own, cand_own, pairs.labels, alpha=options.spm.alpha, test=options.spm.test
+            )
         curves = Curves(
             labels=pairs.labels,
             mean_cycle_reference=_nanmean(ref_stack).astype(np.float32),
             mean_cycle_candidate=_nanmean(cand_stack).astype(np.float32),
             rowing_strokes_reference=None if strokes is None else _stroke_table(strokes[0]),
             rowing_strokes_candidate=None if strokes is None else _stroke_table(strokes[1]),
+            spm_statistic=None if tested is None else tested.curves.astype(np.float32),
         )
-    elif path is not None:
-        curves = Curves(labels=pairs.labels, dtw_path=path.astype(np.int32))
+    else:
+        if options.difference:
+            difference = _recording_difference(ref_xyz, cand_xyz, pairs.labels, rate, options)
+        if path is not None:
+            curves = Curves(labels=pairs.labels, dtw_path=path.astype(np.int32))
 
     result = ComparisonResult.model_validate(
         {
@@ -251,6 +277,9 @@ def analyse_with_curves(
             "alignment": {"time": time_section, "space": space_section},
             "cycles": cycles,
             "rowing": None if strokes is None else _rowing_section(*strokes),
+            "spm": None if tested is None else _rounded(tested.to_dict()),
+            "difference": None if difference is None else _rounded(difference.to_dict()),
+            "progression": _rounded(progressed.to_dict()),
             "markers": None if mapping is None else _pairing_section(mapping),
             "model_points_set_aside": model_points,
             "curves": None if curves is None else curves.info(),
@@ -355,6 +384,11 @@ def _paper(
     fields = _indicator_fields(sums, pairs, None, reference, candidate, n)
     warnings = reading_warnings(reference, candidate) + frame_warnings(reference, candidate)
     warnings += fields.pop("coverage_warnings")
+    progressed = progression.progression(
+        _columns(reference.positions_mm[:n], pairs.reference_columns),
+        _columns(candidate.positions_mm[:n], pairs.candidate_columns),
+    )
+    warnings += _progression_warning(progressed)
     return ComparisonResult.model_validate(
         {
             **fields,
@@ -362,8 +396,39 @@ def _paper(
             "options": options,
             "alignment": {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}},
             "model_points_set_aside": model_points,
+            "progression": _rounded(progressed.to_dict()),
         }
     )
+
+
+def _progression_warning(found: progression.Progression) -> list[str]:
+    text = found.warning()
+    return [] if text is None else [text]
+
+
+def _flat(stack: np.ndarray) -> np.ndarray:
+    """``(groups, frames, markers, 3)`` as ``(groups * frames, markers, 3)``."""
+    return stack.reshape(-1, *stack.shape[2:])
+
+
+def _recording_difference(
+    ref: np.ndarray,
+    cand: np.ndarray,
+    labels: tuple[str, ...],
+    rate: float,
+    options: ComparisonOptionsV2,
+) -> decomposition.Decomposition:
+    """The ``difference`` option without cycles: the paired recordings before any alignment
+    (its timing is the lag of each marker, in seconds)."""
+    if not math.isfinite(rate) or rate <= 0:
+        raise OptionsNotApplicable(
+            "difference without cycles gives each marker's timing in seconds, but the "
+            "recordings are at different rates and preprocess.resample is off."
+        )
+    max_lag = None
+    if options.time.max_lag_s is not None:
+        max_lag = max(1, round(options.time.max_lag_s * rate))
+    return decomposition.decompose_recordings(ref, cand, labels, rate, max_lag)
 
 
 def _indicator_fields(
@@ -562,20 +627,50 @@ def _cycle_pairs(
     cand: np.ndarray,
     detections: tuple[cycle_detection.CycleDetection, cycle_detection.CycleDetection],
     options: ComparisonOptionsV2,
-) -> tuple[np.ndarray, np.ndarray, _Pairing]:
+) -> tuple[np.ndarray, np.ndarray, _Pairing, tuple[np.ndarray, np.ndarray]]:
+    """The paired stacks the indicators compare, their pairing, and each recording's own
+    time-normalised cycles ``(cycles, points, markers, 3)`` (NaN where a marker is missing)."""
     points = options.cycles.points
     ref_cycles = cycle_detection.normalise_cycles(ref, detections[0].cycles, points)
     cand_cycles = cycle_detection.normalise_cycles(cand, detections[1].cycles, points)
+    own = (ref_cycles, cand_cycles)
     if options.cycles.pairing == "index":
         g = min(len(ref_cycles), len(cand_cycles))
         pairing = _Pairing("index", tuple(range(g)), tuple(range(g)))
-        return ref_cycles[:g], cand_cycles[:g], pairing
+        return ref_cycles[:g], cand_cycles[:g], pairing, own
     # Every candidate cycle against the reference's mean cycle: which of a
     # rower's strokes is "the same" as which of the reference's is arbitrary.
     mean = _nanmean(ref_cycles)
     g = len(cand_cycles)
     pairing = _Pairing("mean", (-1,) * g, tuple(range(g)))
-    return np.repeat(mean[None], g, axis=0), cand_cycles, pairing
+    return np.repeat(mean[None], g, axis=0), cand_cycles, pairing, own
+
+
+def _own_cycles_aligned(
+    own: tuple[np.ndarray, np.ndarray],
+    ref_stack: np.ndarray,
+    cand_stack: np.ndarray,
+    pairing: _Pairing,
+    options: ComparisonOptionsV2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each recording's own cycles as the space alignment left them (what SPM and the
+    decomposition see).
+
+    Paired by index, the stacks are the recordings' own first cycles, aligned. Paired
+    with the reference's mean, the candidate's stack is its own cycles, aligned (a
+    rigid fit moves the candidate only); the reference's own cycles get the same
+    per-cycle translation, which needs no partner.
+    """
+    if pairing.kind == "index":
+        return ref_stack, cand_stack
+    ref_cycles = own[0]
+    space = options.space
+    if space.mode == "translation":
+        remove = (
+            spatial.remove_mean if space.translation == "mean" else spatial.remove_centroid_path
+        )
+        ref_cycles = np.stack([remove(cycle)[0] for cycle in ref_cycles])
+    return ref_cycles, cand_stack
 
 
 def _nanmean(stack: np.ndarray) -> np.ndarray:

@@ -1,7 +1,8 @@
 """The curves of a comparison: the bulky arrays kept out of the result JSON.
 
 Each recording's mean cycle per marker (cycles mode, after spatial alignment:
-what was compared), the full DTW path, and each rowing stroke's own values.
+what was compared), the full DTW path, each rowing stroke's own values, and
+each marker's SPM statistic curve over the cycle (the ``spm`` option).
 Stored once per result as an ``.npz`` (``numpy.savez``, no pickles; float32
 coordinates, plenty for 0.01 mm; the strokes' few numbers as float64) under
 ``curves_key(comparison_id, algorithm_version)``; served by
@@ -40,6 +41,8 @@ STROKE_COLUMNS: Final = (
 )
 CURVES_PREFIX: Final = "curves/"
 _JSON_DECIMALS: Final = 2  # mm: the float32 blob holds 0.01 mm at a few metres
+# T² and t are dimensionless; 4 decimals is below what float32 holds of a few hundred.
+_STATISTIC_DECIMALS: Final = 4
 
 
 class CurvesFormatError(ValueError):
@@ -56,7 +59,13 @@ class Curves:
     """``mean_cycle_*``: ``(points, M, 3)`` float32 mm, NaN = no cycle had the sample,
     markers as ``labels`` (the result's ``per_marker`` order); ``dtw_path``: ``(L, 2)``
     int32, (reference frame, candidate frame) pairs from the windows' first frames;
-    ``rowing_strokes_*``: ``(strokes, len(STROKE_COLUMNS))`` float64, NaN = not measured."""
+    ``rowing_strokes_*``: ``(strokes, len(STROKE_COLUMNS))`` float64, NaN = not measured;
+    ``spm_statistic``: float32, ``(M, points)`` Hotelling's T² or ``(M, points, 3)`` t per
+    axis (``services.analysis.spm.SpmResult.curves``), NaN = not tested.
+
+    A key added later (``spm_statistic``) is simply absent from older blobs: the
+    format is still 1, and every blob of it reads.
+    """
 
     labels: tuple[str, ...]
     mean_cycle_reference: np.ndarray | None = None
@@ -64,6 +73,7 @@ class Curves:
     dtw_path: np.ndarray | None = None
     rowing_strokes_reference: np.ndarray | None = None
     rowing_strokes_candidate: np.ndarray | None = None
+    spm_statistic: np.ndarray | None = None
 
     @property
     def empty(self) -> bool:
@@ -71,6 +81,7 @@ class Curves:
             self.mean_cycle_reference is None
             and self.dtw_path is None
             and self.rowing_strokes_reference is None
+            and self.spm_statistic is None
         )
 
     def info(self) -> CurvesInfo:
@@ -78,6 +89,7 @@ class Curves:
             mean_cycle=self.mean_cycle_reference is not None,
             dtw_path=self.dtw_path is not None,
             rowing_strokes=self.rowing_strokes_reference is not None,
+            spm_statistic=self.spm_statistic is not None,
         )
 
     def to_bytes(self) -> bytes:
@@ -94,6 +106,8 @@ class Curves:
             # float64: a handful of numbers per stroke, kept as computed.
             arrays["rowing_strokes_reference"] = self.rowing_strokes_reference.astype(np.float64)
             arrays["rowing_strokes_candidate"] = self.rowing_strokes_candidate.astype(np.float64)
+        if self.spm_statistic is not None:
+            arrays["spm_statistic"] = self.spm_statistic.astype(np.float32)
         buffer = io.BytesIO()
         np.savez_compressed(buffer, **arrays)  # type: ignore[arg-type]
         return buffer.getvalue()
@@ -121,6 +135,7 @@ class Curves:
                     rowing_strokes_candidate=found["rowing_strokes_candidate"]
                     if "rowing_strokes_candidate" in names
                     else None,
+                    spm_statistic=found["spm_statistic"] if "spm_statistic" in names else None,
                 )
         except (OSError, KeyError, ValueError) as exc:
             if isinstance(exc, CurvesFormatError):
@@ -141,6 +156,7 @@ class Curves:
             "mean_cycle": None,
             "dtw_path": None,
             "rowing_strokes": None,
+            "spm_statistic": None,
         }
         if self.mean_cycle_reference is not None and self.mean_cycle_candidate is not None:
             found["mean_cycle"] = {
@@ -158,7 +174,29 @@ class Curves:
                 "reference": _by_column(self.rowing_strokes_reference),
                 "candidate": _by_column(self.rowing_strokes_candidate),
             }
+        if self.spm_statistic is not None:
+            found["spm_statistic"] = self.statistic_json()
         return found
+
+    def statistic_json(self) -> dict[str, Any] | None:
+        """Each marker's SPM statistic by label: ``T2`` a list over the points, ``t`` a list
+        of ``[x, y, z]`` per point; null where not tested."""
+        if self.spm_statistic is None:
+            return None
+        stack = np.round(np.asarray(self.spm_statistic, dtype=np.float64), _STATISTIC_DECIMALS)
+        per_axis = stack.ndim == 3
+        by_label: dict[str, Any] = {}
+        for m, label in enumerate(self.labels):
+            values = stack[m].tolist()
+            if per_axis:
+                by_label[label] = [[v if v == v else None for v in point] for point in values]
+            else:
+                by_label[label] = [v if v == v else None for v in values]
+        return {
+            "statistic": "t" if per_axis else "T2",
+            "points": int(stack.shape[1]),
+            "markers": by_label,
+        }
 
     def strokes(self, role: str) -> dict[str, list[float | None]] | None:
         """One recording's rowing strokes, column name -> one value per stroke, or None."""

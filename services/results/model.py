@@ -485,12 +485,135 @@ class MarkerPairing(_Model):
     warnings: list[str] = Field(default_factory=list)
 
 
+# Where and how the two differ (issue 14): SPM over the cycles, each marker's
+# difference decomposed, and whether the common translation dominates r. The
+# dicts come from ``services.analysis.spm`` / ``decomposition`` / ``progression``'s
+# ``to_dict``; an entry with figures and one with a ``reason`` are distinct
+# models, so each is served with exactly its own keys (no nulls for the other's).
+
+_FirstMatch = Field(union_mode="left_to_right")
+
+
+class SpmCluster(_Model):
+    """A stretch above the threshold: spm1d's interpolated endpoints, % of the cycle."""
+
+    start_pct: float
+    end_pct: float
+    p: float = Field(description="cluster-level p value (random field theory)")
+
+
+class SignedSpmCluster(SpmCluster):
+    sign: Literal[-1, 1] = Field(description="+1: the candidate above the reference on this axis")
+
+
+class SpmCycleCounts(_Model):
+    reference: int = Field(description="reference cycles tested (marker present throughout)")
+    candidate: int
+    reference_left_out: int = Field(description="cycles with a missing sample of the marker")
+    candidate_left_out: int
+
+
+class SpmNotTested(_Model):
+    """Why a marker (or one axis of it) has no test."""
+
+    reason: Literal["too_few_cycles", "too_few_axes", "no_variation", "degenerate"]
+    detail: str | None = None
+
+
+class SpmAxis(_Model):
+    threshold: float = Field(description="critical |t| at alpha, two-tailed (RFT)")
+    max_statistic: float = Field(description="the largest |t| over the cycle")
+    clusters: list[SignedSpmCluster]
+
+
+class _MarkerSpmBase(_Model):
+    label: str
+    cycles: SpmCycleCounts
+    axes: list[Literal["x", "y", "z"]] = Field(description="the axes tested (the moving ones)")
+
+
+class MarkerHotelling(_MarkerSpmBase):
+    """``hotellings2``: the 3D position as one variable."""
+
+    threshold: float = Field(description="critical T² at alpha (random field theory)")
+    max_statistic: float = Field(description="the largest T² over the cycle")
+    clusters: list[SpmCluster]
+
+
+class MarkerTtest(_MarkerSpmBase):
+    """``ttest2``: each axis tested on its own (two-tailed)."""
+
+    per_axis: dict[Literal["x", "y", "z"], Annotated[SpmNotTested | SpmAxis, _FirstMatch]]
+
+
+class MarkerNotTested(SpmNotTested, _MarkerSpmBase):
+    # Bases in this order: pydantic puts the last base's fields first (label first).
+    pass
+
+
+class SpmResult(_Model):
+    """Statistical Parametric Mapping of each marker's cycles (``services.analysis.spm``).
+
+    The statistic curves are in the curves (``spm_statistic``).
+    """
+
+    alpha: float
+    test: Literal["hotellings2", "ttest2"]
+    points: int = Field(description="points per cycle: 0 % at the first, 100 % at the last")
+    corrected_across_markers: Literal[False] = Field(
+        default=False, description="each marker (each axis with ttest2) is tested at alpha alone"
+    )
+    markers: list[Annotated[MarkerNotTested | MarkerTtest | MarkerHotelling, _FirstMatch]]
+
+
+class DifferenceFigures(_Model):
+    offset_mm: XYZ | None = Field(default=None, description="candidate minus reference, [x, y, z]")
+    gain: XYZ | None = Field(
+        default=None, description="candidate SD over reference SD, [x, y, z] (null: still axis)"
+    )
+    timing: Num = Field(default=None, description="positive: the candidate later (timing_unit)")
+    shape_rmse_mm: Num = Field(default=None, description="left after timing, offset and gain")
+
+
+class _Labelled(_Model):
+    label: str
+
+
+class MarkerDifferenceFigures(DifferenceFigures, _Labelled):
+    # Bases in this order: pydantic puts the last base's fields first (label first).
+    pass
+
+
+class MarkerDifferenceMissing(MarkerDifferenceFigures):
+    reason: str = Field(description="why some figures are null")
+
+
+class DifferenceResult(_Model):
+    """Each marker's difference decomposed (``services.analysis.decomposition``)."""
+
+    timing_unit: Literal["pct_cycle", "s"]
+    pooled: DifferenceFigures = Field(
+        description="mean signed offset and timing, mean gain, RMS of the shape residuals"
+    )
+    per_marker: list[Annotated[MarkerDifferenceMissing | MarkerDifferenceFigures, _FirstMatch]]
+
+
+class ProgressionResult(_Model):
+    """The share of each recording's pooled variance in the all-marker centroid path."""
+
+    reference_share: Num = None
+    candidate_share: Num = None
+    threshold: float = Field(description="dominates when either share reaches it")
+    dominates: bool
+
+
 class CurvesInfo(_Model):
     """What the curves blob holds (``GET /v1/comparisons/{id}/curves``)."""
 
     mean_cycle: bool = Field(default=False, description="each recording's mean cycle per marker")
     dtw_path: bool = Field(default=False, description="the DTW path's frame pairs")
     rowing_strokes: bool = Field(default=False, description="each rowing stroke's own values")
+    spm_statistic: bool = Field(default=False, description="each marker's SPM statistic curve")
 
 
 class ComparisonResult(_Model):
@@ -528,6 +651,13 @@ class ComparisonResult(_Model):
     alignment: Alignment = Alignment()
     cycles: CyclesResult | None = None
     rowing: RowingResult | None = None
+    spm: SpmResult | None = Field(default=None, description="null: no spm option")
+    difference: DifferenceResult | None = Field(
+        default=None, description="with cycles, or with the difference option; null otherwise"
+    )
+    progression: ProgressionResult | None = Field(
+        default=None, description="null: computed before c3dsim-5"
+    )
     curves: CurvesInfo | None = Field(
         default=None, description="null: this comparison stored no curves"
     )

@@ -128,6 +128,25 @@ def test_the_options_examples_are_accepted_by_the_api_itself() -> None:
         assert parse_options(example).schema_version == 2
 
 
+def test_the_result_describes_spm_difference_and_progression(spec: dict[str, Any]) -> None:
+    schemas = spec["components"]["schemas"]
+    result = schemas["ComparisonResult"]["properties"]
+    assert {"spm", "difference", "progression"} <= result.keys()
+    markers = schemas["SpmResult"]["properties"]["markers"]["items"]["anyOf"]
+    assert {m["$ref"].rsplit("/", 1)[-1] for m in markers} == {
+        "MarkerNotTested",
+        "MarkerTtest",
+        "MarkerHotelling",
+    }
+    assert set(schemas["ProgressionResult"]["required"]) == {"threshold", "dominates"}
+    assert schemas["CurvesInfo"]["properties"]["spm_statistic"]["default"] is False
+    # The options' schema states that spm needs cycles (or rowing), as the API refuses.
+    options = resolved(spec, {"$ref": "#/components/schemas/ComparisonOptionsV2"})
+    assert jsonschema.Draft202012Validator(options).is_valid({"spm": {}, "rowing": {}})
+    for refused in ({"spm": {}}, {"spm": {}, "cycles": {"mode": "whole"}}):
+        assert not jsonschema.Draft202012Validator(options).is_valid(refused)
+
+
 def test_no_bare_object_where_the_shape_is_known(spec: dict[str, Any]) -> None:
     """Requests, responses and errors: every object has properties or a typed value.
 

@@ -143,6 +143,30 @@ def test_curves_round_trip_as_float32_and_refuse_other_bytes() -> None:
         Curves.from_bytes(b"not a zip")
 
 
+@pytest.mark.parametrize("shape", [(3, 101), (3, 101, 3)])
+def test_the_spm_statistic_rides_in_the_curves_and_older_blobs_still_read(
+    shape: tuple[int, ...],
+) -> None:
+    rng = np.random.default_rng(6)
+    statistic = rng.gamma(2.0, 5.0, shape)
+    statistic[1] = np.nan  # a marker without a test
+    mean = rng.normal(0, 500, (101, 3, 3))
+    curves = Curves(("A", "B", "C"), mean, mean + 1.0, spm_statistic=statistic)
+    back = Curves.from_bytes(curves.to_bytes())
+    assert back.info().spm_statistic and back.spm_statistic is not None
+    assert back.spm_statistic.dtype == np.float32 and back.spm_statistic.shape == shape
+    served = json.loads(json.dumps(back.to_json(), allow_nan=False))["spm_statistic"]
+    assert served["statistic"] == ("T2" if len(shape) == 2 else "t")
+    assert served["points"] == 101 and list(served["markers"]) == ["A", "B", "C"]
+    assert np.allclose(np.array(served["markers"]["C"], dtype=float), statistic[2], atol=1e-4)
+    assert all(v is None for v in np.array(served["markers"]["B"], dtype=object).ravel())
+    # A blob written before the key existed (format 1 all the same) reads without it.
+    older = Curves(("A", "B", "C"), mean, mean + 1.0)
+    read = Curves.from_bytes(older.to_bytes())
+    assert read.spm_statistic is None and read.to_json()["spm_statistic"] is None
+    assert not read.info().spm_statistic
+
+
 def test_the_model_yields_a_json_schema_field_by_field() -> None:
     schema = ComparisonResult.model_json_schema()
     assert schema["properties"]["schema_version"]["const"] == 2
