@@ -61,9 +61,13 @@ def _open() -> WorkerServices:
     # this process (until then the kernel runs on numpy: the same bits, 14x the
     # time). Here, not only in _init_child: a non-forking pool never sends
     # worker_process_init.
+    from services.analysis import spm
     from services.indicators import warm_up
 
     warm_up()
+    # spm1d imports matplotlib (~1.3-2.5 s of CPU): paid here, once per process, not
+    # in the first comparison that asks for spm.
+    log.info("spm1d warmed up", extra={"spm_warm_up_s": round(spm.warm_up(), 3)})
     # A child runs one task at a time: one connection, and one spare.
     engine = make_engine(settings.database_url, pool_size=1, max_overflow=1)
     return WorkerServices(

@@ -33,7 +33,7 @@ setting model points aside):
    shape (every result with cycles; without cycles on request, ``difference``,
    from the recordings as paired in step 5, before any alignment: the timing is
    itself the lag). Whether the common translation dominates the pooled r
-   (``progression``) is measured on what step 7 correlates, before step 6.
+   (``progression``) is measured on what step 7 correlates (after step 6).
 
 With default options every step but 0 is the identity and the result's paper
 indicators, warnings and breakdowns are those of ``compare`` (the same sums)
@@ -225,11 +225,12 @@ def analyse_with_curves(
         )
         ref_stack, cand_stack, pairing = ref_aligned[None], cand_aligned[None], None
 
-    # On what the pooled r correlates, before the space alignment that may remove it.
-    progressed = progression.progression(_flat(ref_stack), _flat(cand_stack))
     ref_stack, cand_stack, space_section = _align_space(
         ref_stack, cand_stack, options, weights, per_cycle=detections is not None
     )
+    # On what the pooled r correlates: after the space alignment, so that the remedy
+    # the warning names (removing the centroid path) also silences it.
+    progressed = progression.progression(_flat(ref_stack), _flat(cand_stack))
     sums = measures.stack_sums(ref_stack, cand_stack)
     g, f = ref_stack.shape[:2]
     fields = _indicator_fields(sums, pairs, weights, reference, candidate, g * f)

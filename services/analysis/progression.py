@@ -101,7 +101,9 @@ def progression(reference_mm: np.ndarray, candidate_mm: np.ndarray) -> Progressi
     """The two shares and whether either reaches ``DOMINANCE_SHARE``.
 
     Pass the samples the pooled r is computed on (paired markers, after the
-    windows, before any spatial alignment), each ``(frames, markers, 3)``; a
+    windows and the space alignment: the pipeline passes what its indicators
+    correlate, so removing the centroid path, the remedy, also clears the flag),
+    each ``(frames, markers, 3)``; a
     stack of cycles ``(cycles, points, markers, 3)`` can be passed reshaped to
     ``(cycles * points, markers, 3)``.
     """
