@@ -21,7 +21,18 @@ clusters exist and are inferred. Measured in the same run:
    and whether thresholds could be cached instead: how many distinct (df, resel
    counts, nodes) keys the 50 markers have (a threshold depends on nothing else);
 5. the one-off cost of importing spm1d (and its matplotlib) on top of the
-   pipeline's own imports, in a fresh interpreter, CPU seconds.
+   pipeline's own imports, in a fresh interpreter, CPU seconds;
+6. the whole comparison as the worker runs it, ``analyse`` with cycles, without
+   and with the ``spm`` option (T2 and t), median of ``--runs`` each, in the
+   same run: the seconds ``spm`` adds (target <= 4 s) and how much of them is
+   the threshold search (``spm.threshold``, timed by wrapping it) against the
+   rest (spm1d's statistic and smoothness, the clusters; the decomposition runs
+   in every comparison with cycles, so in both);
+7. a worker child's start, in a fresh interpreter: ``worker.app._init_child``
+   (the database and blob store left out: dummy URLs, never connected), then
+   whether spm1d is in ``sys.modules`` before the first comparison, and the
+   first and second comparisons with ``spm`` timed (equal: nothing is imported
+   per comparison).
 
 Not part of the test suite: it asserts nothing about speed, it prints.
 """
@@ -30,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import resource
 import statistics
@@ -41,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.analysis import spm
 from services.analysis.cycles import cycles_from_events, normalise_cycles
 from services.analysis.pipeline import analyse
 from services.analysis.spm import spm_compare, threshold, warm_up
@@ -149,16 +162,8 @@ def _breakdown(reference: np.ndarray, candidate: np.ndarray) -> None:
     )
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=3)
-    args = parser.parse_args()
-
-    pipeline_cpu, spm1d_cpu = _import_cost()
-    print(f"import cost, CPU s: the pipeline {pipeline_cpu:.2f}; spm1d on top {spm1d_cpu:.2f}")
-    warm_up_kernel()
-    print(f"spm.warm_up() in this process: {warm_up():.2f} s")
-
+def _pair() -> tuple[Recording, Recording]:
+    """The treadmill walk's first 50 markers and its perturbed copy (module docstring)."""
     whole = load_recording(TREADMILL)
     recording = dataclasses.replace(
         whole,
@@ -166,7 +171,133 @@ def main() -> None:
         labels=whole.labels[:MARKERS],
         match_keys=whole.match_keys[:MARKERS],
     )
-    candidate = _candidate(recording)
+    return recording, _candidate(recording)
+
+
+# All 50 compared: the walk's model points (joint centres) count as markers here.
+CYCLES: dict[str, object] = {
+    "schema_version": 2,
+    "cycles": {"mode": "events"},
+    "markers": {"model_points": "keep"},
+}
+
+
+def _with_spm(test: str) -> dict[str, object]:
+    return {**CYCLES, "spm": {"test": test}}
+
+
+class _ThresholdClock:
+    """Wraps ``spm.threshold`` (looked up by name at each call) to add up its CPU time."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self.calls = 0
+        self._original = spm.threshold
+
+    def __enter__(self) -> _ThresholdClock:
+        def timed(raw: object, alpha: float) -> float:
+            start = _cpu()
+            try:
+                return self._original(raw, alpha)
+            finally:
+                self.seconds += _cpu() - start
+                self.calls += 1
+
+        spm.threshold = timed  # type: ignore[assignment]
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        spm.threshold = self._original  # type: ignore[assignment]
+
+
+def _whole_comparisons(recording: Recording, candidate: Recording, runs: int) -> None:
+    base = parse_options(CYCLES)
+    base_wall, base_cpu = _median(lambda: analyse(recording, candidate, base), runs)
+    print(f"\nThe whole comparison (analyse, cycles from events), median of {runs}:")
+    print(f"{'case':<30}{'wall s':>9}{'cpu s':>9}{'added wall s':>14}{'added cpu s':>13}")
+    print(f"{'without spm':<30}{base_wall:>9.2f}{base_cpu:>9.2f}")
+    for test in ("hotellings2", "ttest2"):
+        options = parse_options(_with_spm(test))
+        wall, cpu = _median(lambda options=options: analyse(recording, candidate, options), runs)
+        print(
+            f"{'with spm ' + test:<30}{wall:>9.2f}{cpu:>9.2f}{wall - base_wall:>14.2f}"
+            f"{cpu - base_cpu:>13.2f}   (target <= {TARGET_S:g} s added)"
+        )
+        with _ThresholdClock() as clock:
+            start = _cpu()
+            analyse(recording, candidate, options)
+            total = _cpu() - start
+        added = max(total - base_cpu, 1e-9)
+        print(
+            f"  of the added CPU ({added:.2f} s): threshold search {clock.seconds:.2f} s "
+            f"({clock.seconds / added:.0%}, {clock.calls} searches), the rest "
+            f"{added - clock.seconds:.2f} s (spm1d's statistic and smoothness, the clusters; "
+            "the decomposition is in both)"
+        )
+
+
+def _worker_child() -> None:
+    """Section 7, run in a fresh interpreter: a worker child's start, then two comparisons."""
+    before = {name: name in sys.modules for name in ("spm1d", "matplotlib")}
+    import worker.app
+
+    # The child's database and blob store are not what this measures: never opened.
+    worker.app._open = lambda: None  # type: ignore[assignment,return-value]
+    start = time.perf_counter()
+    worker.app._init_child()
+    started_s = time.perf_counter() - start
+    loaded = "spm1d" in sys.modules
+    recording, candidate = _pair()
+    options = parse_options(_with_spm("hotellings2"))
+    times = []
+    for _ in range(2):
+        wall = time.perf_counter()
+        analyse(recording, candidate, options)
+        times.append(time.perf_counter() - wall)
+    print(json.dumps({"before": before, "start_s": started_s, "loaded": loaded, "times": times}))
+
+
+def _worker_start() -> None:
+    environment = {
+        **os.environ,
+        # worker.app refuses to load without them; _init_child's _open is replaced.
+        "DATABASE_URL": "postgresql+psycopg://bench@127.0.0.1:1/bench",
+        "REDIS_URL": "redis://127.0.0.1:1/0",
+    }
+    done = subprocess.run(
+        [sys.executable, __file__, "--as-worker-child"],
+        check=True,
+        capture_output=True,
+        text=True,
+        env=environment,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    found = json.loads(done.stdout.splitlines()[-1])
+    first, second = found["times"]
+    print(
+        f"\nA worker child: spm1d imported before its start {found['before']['spm1d']}; "
+        f"_init_child took {found['start_s']:.2f} s; spm1d in sys.modules before the first "
+        f"comparison: {found['loaded']}; first comparison with spm {first:.2f} s, "
+        f"second {second:.2f} s"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--as-worker-child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.as_worker_child:
+        _worker_child()
+        return
+    _worker_start()
+
+    pipeline_cpu, spm1d_cpu = _import_cost()
+    print(f"import cost, CPU s: the pipeline {pipeline_cpu:.2f}; spm1d on top {spm1d_cpu:.2f}")
+    warm_up_kernel()
+    print(f"spm.warm_up() in this process: {warm_up():.2f} s")
+
+    recording, candidate = _pair()
     cycles = cycles_from_events(recording).cycles
     reference_stack = normalise_cycles(recording.positions_mm, cycles)
     candidate_stack = normalise_cycles(candidate.positions_mm, cycles)[::-1]
@@ -175,7 +306,7 @@ def main() -> None:
         f"{reference_stack.shape[1]} points"
     )
 
-    options = parse_options({"schema_version": 2, "cycles": {"mode": "events"}})
+    options = parse_options(CYCLES)
     base_wall, base_cpu = _median(lambda: analyse(recording, candidate, options), args.runs)
     print(f"\n{'case':<34}{'wall s':>9}{'cpu s':>9}{'x baseline':>12}{'of 4 s':>9}")
     print(f"{'comparison with cycles (baseline)':<34}{base_wall:>9.2f}{base_cpu:>9.2f}{1:>12.2f}")
@@ -206,6 +337,7 @@ def main() -> None:
     clustered = sum(1 for m in found.markers if m.inference is not None and m.inference.clusters)
     print(f"(T2: {clustered} of {MARKERS} markers with clusters)")
     _breakdown(reference_stack, candidate_stack)
+    _whole_comparisons(recording, candidate, args.runs)
 
 
 if __name__ == "__main__":

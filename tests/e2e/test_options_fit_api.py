@@ -67,3 +67,23 @@ def test_a_cutoff_at_or_above_nyquist_is_422_for_one_comparison_and_for_a_batch_
     ]
     accepted = api.post("/v1/comparisons", json={**_ids(recordings), "options": fine})
     assert accepted.status_code == 202, accepted.text
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"spm": {"alpha": 0.05}}, "options.spm"),
+        ({"spm": {}, "cycles": {"mode": "whole"}}, "options.spm"),
+        ({"spm": {"alpha": True}, "cycles": {"mode": "auto"}}, "options.spm.alpha"),
+        ({"spm": {"test": "anova1"}, "cycles": {"mode": "auto"}}, "options.spm.test"),
+        ({"difference": "yes"}, "options.difference"),
+    ],
+)
+def test_spm_without_cycles_is_422_naming_the_field(
+    api: httpx.Client, recordings: dict[str, dict[str, Any]], options: dict[str, Any], field: str
+) -> None:
+    response = api.post("/v1/comparisons", json={**_ids(recordings), "options": options})
+    body = assert_problem(response, 422, "invalid_options")
+    assert [e["field"] for e in body["errors"]] == [field]
+    if field == "options.spm":
+        assert "needs cycles.mode" in body["errors"][0]["message"]

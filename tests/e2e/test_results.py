@@ -22,10 +22,12 @@ import httpx
 import numpy as np
 import pytest
 
+from services.analysis.pipeline import analyse
 from services.c3d import read_c3d
 from services.comparisons import ALGORITHM_VERSION
 from services.indicators import compare
-from services.options import validate_options
+from services.options import parse_options, validate_options
+from services.synth import LateArms, synth_rowing, write_synth
 from tests.e2e.client import assert_problem, compare_ids, upload, wait_for
 from tests.e2e.db import run_sql
 from tests.e2e.stack import REPO, Stack
@@ -104,11 +106,20 @@ def test_the_gait_pair_is_served_within_the_size_budget(
         assert sizes[name] <= per_marker * markers + 5 * KB, (name, sizes[name])
         # Nothing per frame or per cycle point is left in it: only the curves hold those.
         assert all(len(v) <= 3 for v in _lists(body["result"])), name
+        for part in ("difference", "progression"):
+            # As the stored JSON writes them (no spaces), within the sizes above.
+            sizes[f"{name}.{part}"] = len(_compact(body["result"][part]))
+    assert sizes["default.difference"] == len("null")  # with cycles only, unless asked
     report(
         f"result size, 52-marker gait pair as served: default {sizes['default']} B "
         f"(budget {0.75 * KB * 52 + 5 * KB:.0f}), cycles {sizes['cycles']} B "
-        f"(budget {1.1 * KB * 52 + 5 * KB:.0f})"
+        f"(budget {1.1 * KB * 52 + 5 * KB:.0f}), of which difference "
+        f"{sizes['cycles.difference']} B and progression {sizes['cycles.progression']} B"
     )
+
+
+def _compact(value: Any) -> bytes:
+    return json.dumps(value, separators=(",", ":"), ensure_ascii=False).encode()
 
 
 def _lists(value: Any) -> Iterator[list[Any]]:
@@ -174,7 +185,12 @@ def test_the_mean_cycles_are_served_as_curves_and_match_the_normalised_cycle(
     api: httpx.Client, cycles_id: str, gait_files: tuple[Path, Path]
 ) -> None:
     result = api.get(f"/v1/comparisons/{cycles_id}").json()["result"]
-    assert result["curves"] == {"mean_cycle": True, "dtw_path": False, "rowing_strokes": False}
+    assert result["curves"] == {
+        "mean_cycle": True,
+        "dtw_path": False,
+        "rowing_strokes": False,
+        "spm_statistic": False,
+    }
     labels = [m["label"] for m in result["per_marker"]]
     curves = api.get(f"/v1/comparisons/{cycles_id}/curves")
     assert curves.status_code == 200, curves.text
@@ -293,3 +309,36 @@ def test_a_result_stored_by_c3dsim_2_is_served_in_its_own_schema(
     assert not any(
         isinstance(v, float) and not math.isfinite(v) for v in _numbers(curves["mean_cycle"])
     )
+
+
+def test_a_comparison_with_spm_stores_the_spm_and_its_statistic_curves(
+    api: httpx.Client, stack: Stack, tmp_path: Path
+) -> None:
+    """Through the real stack: the worker's result equals ``analyse`` on the same files, and
+    the curves endpoint serves each marker's T² by label (float32 stored)."""
+    files = []
+    for name, perturbations in (("rower.c3d", []), ("late-arms.c3d", [LateArms(0.3)])):
+        path = tmp_path / name
+        write_synth(path, synth_rowing(variability=0.03, perturbations=perturbations))
+        files.append(path)
+    ids = []
+    for path in files:
+        uploaded = upload(api, path)
+        assert uploaded.status_code in (200, 201), uploaded.text
+        ids.append(uploaded.json()["id"])
+    options = {"cycles": {"mode": "marker", "marker": "HANDLE", "axis": "-x"}, "spm": {}}
+    comparison_id = _finished(api, (ids[0], ids[1]), options)
+    result = api.get(f"/v1/comparisons/{comparison_id}").json()["result"]
+    local = analyse(read_c3d(files[0]), read_c3d(files[1]), parse_options(options)).to_dict()
+    assert result["spm"] == local["spm"] and result["difference"] == local["difference"]
+    handle = next(m for m in result["spm"]["markers"] if m["label"] == "HANDLE")
+    assert handle["clusters"] and result["curves"]["spm_statistic"] is True
+    served = api.get(f"/v1/comparisons/{comparison_id}/curves")
+    assert served.status_code == 200, served.text
+    statistic = served.json()["spm_statistic"]
+    assert statistic["statistic"] == "T2" and statistic["points"] == 101
+    curve = np.array(statistic["markers"]["HANDLE"], dtype=float)
+    assert curve.max() == pytest.approx(handle["max_statistic"], rel=1e-5)
+    # Every pool child imported spm1d when it started, before any comparison ran.
+    ready = stack.wait_for_log("worker", lambda r: r.get("msg") == "worker child ready")
+    assert ready and all(float(r["spm_warm_up_s"]) > 0.0 for r in ready)  # type: ignore[arg-type]
