@@ -402,7 +402,12 @@ def test_a_cycles_run_stores_its_mean_cycles_beside_the_result_and_a_default_run
         session=session, tenant_id=DEFAULT_TENANT_ID, comparison_id=cycles.id
     )
     assert found is not None and stored is not None
-    curves = {"mean_cycle": True, "dtw_path": False, "rowing_strokes": False}
+    curves = {
+        "mean_cycle": True,
+        "dtw_path": False,
+        "rowing_strokes": False,
+        "spm_statistic": False,
+    }
     assert stored.result["curves"] == curves
     assert blobs.exists(curves_key(cycles.id, ALGORITHM_VERSION))
     assert list(found.labels) == [m["label"] for m in stored.result["per_marker"]]
