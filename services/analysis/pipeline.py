@@ -37,7 +37,8 @@ setting model points aside):
 
 With default options every step but 0 is the identity and the result's paper
 indicators, warnings and breakdowns are those of ``compare`` (the same sums)
-over the markers kept, to the result's 12 significant digits. The result is a
+over the markers kept, to the result's 12 significant digits; the progression
+flag's warning, when the common translation dominates, comes after them. The result is a
 ``services.results.model.ComparisonResult``; the bulky arrays (mean cycles,
 the DTW path, the SPM statistic) are ``services.results.curves.Curves`` beside it.
 """

@@ -75,8 +75,13 @@ def test_comparison_goes_from_queued_to_succeeded_with_the_core_indicators(
     # Default options: the paper's result, every number of it (to 12 significant
     # digits), and more beside it.
     served = _core_result(done)
-    for key in ("frames_compared", "markers_compared", "unmatched", "warnings"):
+    for key in ("frames_compared", "markers_compared", "unmatched"):
         assert served[key] == expected[key], key
+    # The paper's warnings, and beside them the progression's when the walk's common
+    # translation dominates r (issue 14: these files walk overground).
+    progressed = [w for w in served["warnings"] if w.startswith("The common translation")]
+    assert [w for w in served["warnings"] if w not in progressed] == expected["warnings"]
+    assert len(progressed) == int(served["progression"]["dominates"])
     for key in ("pearson", "mse", "rmse"):
         assert served["indicators"][key] == _digits12(expected["indicators"][key])
         for axis in ("x", "y", "z"):
