@@ -28,6 +28,7 @@ from services.c3d.recording import Recording
 from services.indicators.matching import pair_markers
 from services.options import parse_options
 from services.synth import LateArms, synth_rowing
+from services.synth.perturb import parse_perturbation
 from tests.analysis.halves import Half, hann_bump, treadmill_halves
 from tests.conftest import CORPUS, REPO
 
@@ -254,8 +255,11 @@ def test_difference_without_cycles_gives_each_markers_lag_in_seconds(
 
 
 def test_late_arms_are_clusters_in_the_drive_at_the_hands_and_a_later_timing() -> None:
+    # `c3dsim synth --variability 0.03 [--perturb late-arms:0.3]`, the CLI's defaults.
+    late_arms = parse_perturbation("late-arms:0.3")
+    assert late_arms == LateArms(0.3)
     reference = synth_rowing(variability=0.03).as_recording()
-    candidate = synth_rowing(variability=0.03, perturbations=[LateArms(0.3)]).as_recording()
+    candidate = synth_rowing(variability=0.03, perturbations=[late_arms]).as_recording()
     strokes = {"cycles": {"mode": "marker", "marker": "HANDLE", "axis": "-x"}}
     result = _run(reference, candidate, **strokes, spm={})
     labels = _labels(result)
