@@ -7,7 +7,7 @@ fields; OpenAPI describes it from ``ComparisonResult.model_json_schema()``.
 
 Compact by design: the result carries the numbers (pooled, per axis, per
 marker, per cycle) and nothing per frame. Curves (each recording's mean cycle
-per marker, the DTW path) are a float32 blob beside it
+per marker, the DTW path, the SPM statistic) are a float32 blob beside it
 (``services.results.curves``), served by ``GET /v1/comparisons/{id}/curves``.
 Within a marker, ``per_axis`` holds each indicator as ``[x, y, z]``; numbers
 are kept to 12 significant digits (``services.results.rounding``). Why a value is null is a
