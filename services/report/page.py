@@ -17,11 +17,14 @@ import numpy as np
 
 from services.errors import InvalidOptions
 from services.options import ComparisonOptionsV2, parse_options
+from services.report.bars import Bar, DissimilarityScale, bar_chart
 from services.report.data import RecordingInfo, ReportInput
+from services.report.difference import difference_section
 from services.report.markers import DEFAULT_COUNT, MarkerChoice
 from services.report.rowing import rowing_section
+from services.report.spm import spm_section
 from services.report.style import CSS
-from services.report.svg import Bar, Series, bar_chart, esc, line_panel, number
+from services.report.svg import Series, esc, line_panel, number
 from services.report.trajectories import Traces
 from services.results.curves import Curves
 from services.results.model import (
@@ -53,26 +56,42 @@ class _Indicator:
     unit: str
     meaning: str
     digits: int
+    pooled: str  # how the pooled (and per-axis) value is made from the channels
 
+
+# The two ways a pooled value is made (services/analysis/measures.py): from the sums
+# over every sample at once, or as the mean of each channel's own value.
+_SUMS: Final = "from every sample at once"
+_MEAN: Final = "mean over channels"
 
 _INDICATORS: Final = (
     _Indicator("pearson", "Pearson r", "", "pooled correlation of every marker, axis and "
-               "frame: 1 is the same shape, 0 none, below 0 opposite", 4),
-    _Indicator("mse", "MSE", "mm²", "mean squared difference per coordinate", 2),
-    _Indicator("rmse", "RMSE", "mm", "root of the MSE: a typical distance per coordinate", 2),
+               "frame: 1 is the same shape, 0 none, below 0 opposite", 4, _SUMS),
+    _Indicator("mse", "MSE", "mm²", "mean squared difference per coordinate", 2, _SUMS),
+    _Indicator("rmse", "RMSE", "mm", "root of the MSE: a typical distance per coordinate", 2,
+               _SUMS),
     _Indicator("mae", "MAE", "mm", "mean absolute difference per coordinate; a few large "
-               "errors weigh less than in the RMSE", 2),
+               "errors weigh less than in the RMSE", 2, _SUMS),
     _Indicator("rmse_pct_rom", "RMSE / ROM", "%", "the RMSE as a share of the reference's "
-               "mean range of motion", 2),
+               "mean range of motion", 2, "pooled RMSE over the mean of the channels' ROM"),
     _Indicator("cmc", "CMC", "", "coefficient of multiple correlation (Ferrari et al. 2010): "
-               "1 for identical curves; offset, gain and shape all lower it", 4),
+               "1 for identical curves; offset, gain and shape all lower it", 4, _MEAN),
     _Indicator("linear_fit.a1", "fit slope a1", "", "candidate against reference, "
-               "least squares: the amplitude ratio (1: the same amplitude)", 4),
+               "least squares: the amplitude ratio (1: the same amplitude)", 4, _MEAN),
     _Indicator("linear_fit.a0", "fit offset a0", "mm", "the intercept of that line: the "
-               "offset between the two", 2),
+               "offset between the two", 2, _MEAN),
     _Indicator("linear_fit.r2", "fit R²", "", "the R² of that line: the similarity of shape, "
-               "blind to offset and scale", 4),
+               "blind to offset and scale", 4, _MEAN),
 )  # fmt: skip
+
+_POOLED_NOTE: Final = (
+    '<p class="muted" data-note="pooled">A <em>channel</em> is one marker along one axis. '
+    "The pooled and per-axis r, MSE, RMSE and MAE are computed from every sample of their "
+    "channels at once. CMC and the fit's a1, a0 and R² are fitted channel by channel and the "
+    "pooled (or per-axis) value is the mean of the channels' values (weighted when markers "
+    "are), so the pooled fit R² is not the square of the pooled r. RMSE / ROM divides the "
+    "pooled RMSE by the mean of the channels' ranges of motion.</p>"
+)
 
 
 def render_report(
@@ -98,6 +117,10 @@ def render_report(
         body.append(rowing_section(result.rowing, curves))
     if result.cycles is not None:
         body.append(_cycles(result.cycles, choice, curves))
+    if result.spm is not None:
+        body.append(spm_section(result.spm, choice.labels, curves))
+    if result.difference is not None:
+        body.append(difference_section(result.difference, choice.labels))
     body.append(
         f'<footer><p>Per-marker results as CSV: <a href="{esc(links.csv)}" download>'
         f'{esc(links.csv)}</a>; the full result as JSON: <a href="{esc(links.result)}">'
@@ -218,14 +241,17 @@ def _indicators(result: ComparisonResult) -> str:
             f'<tr data-indicator="{esc(ind.key)}"><th scope="row">{esc(ind.name)}</th>'
             + pooled_cell
             + "".join(f'<td class="num">{c}</td>' for c in cells[1:])
-            + f"<td>{esc(ind.unit or '—')}</td><td>{esc(ind.meaning)}</td></tr>"
+            + f"<td>{esc(ind.unit or '—')}</td><td>{esc(ind.meaning)}</td>"
+            f'<td class="muted">{esc(ind.pooled)}</td></tr>'
         )
     return (
         "<section><h2>Indicators</h2>"
         '<table class="indicators"><thead><tr><th>indicator</th><th>pooled</th><th>x</th>'
-        "<th>y</th><th>z</th><th>unit</th><th>meaning</th></tr></thead><tbody>"
+        "<th>y</th><th>z</th><th>unit</th><th>meaning</th><th>pooled as</th></tr></thead><tbody>"
         + "".join(rows)
-        + "</tbody></table></section>"
+        + "</tbody></table>"
+        + _POOLED_NOTE
+        + "</section>"
     )
 
 
@@ -259,6 +285,13 @@ def _warnings(result: ComparisonResult) -> str:
 
 # ------------------------------------------------------------------ per-marker bars
 
+# Said wherever r is drawn as bars: the scale is not the 0-1 one a reader assumes.
+_R_SCALE_NOTE: Final = (
+    '<p class="muted" data-note="r-scale">The r bars show 1 − r on a log scale, so that '
+    "values all close to 1 stand apart: each tick is a tenfold step (0.9, 0.99, 0.999 ...), "
+    "and the longer the bar the less similar. An r above 0.999999 draws no bar.</p>"
+)
+
 
 def _marker_bars(result: ComparisonResult, choice: MarkerChoice) -> str:
     per_marker = result.per_marker
@@ -288,7 +321,7 @@ def _marker_bars(result: ComparisonResult, choice: MarkerChoice) -> str:
     by_r = bar_chart(
         [bar(e, "pearson") for e in rank("pearson", descending=False)],
         title="Pearson r per marker (least similar first)",
-        domain=(0.0, 1.0),
+        scale=DissimilarityScale.over([e.pearson for e in per_marker if e.pearson is not None]),
     )
     by_rmse = bar_chart(
         [bar(e, "rmse") for e in rank("rmse", descending=True)],
@@ -298,7 +331,8 @@ def _marker_bars(result: ComparisonResult, choice: MarkerChoice) -> str:
         "<section><h2>Per marker</h2>"
         '<p class="muted">Every compared marker; the markers drawn below are highlighted. '
         "Hover a bar for its numbers; the CSV export has every indicator per marker and axis.</p>"
-        f'<div class="charts"><figure data-chart="pearson">{by_r}</figure>'
+        + _R_SCALE_NOTE
+        + f'<div class="charts"><figure data-chart="pearson">{by_r}</figure>'
         f'<figure data-chart="rmse">{by_rmse}</figure></div></section>'
     )
 
@@ -426,11 +460,15 @@ def _cycle_summary(cycles: CyclesResult) -> str:
 
 def _cycle_bars(cycles: CyclesResult) -> str:
     most, least = cycles.most_similar, cycles.least_similar
+    # Ranking needs two cycles to tell apart: with one, "most" and "least" name the same.
+    ranked = most is not None and least is not None and most != least
     found = cycles.candidate.cycles
     bars = []
     for entry in cycles.per_cycle:
         index = entry.index
-        rank = "most" if index == most else "least" if index == least else None
+        rank = None
+        if ranked:
+            rank = "most" if index == most else "least" if index == least else None
         text = number(entry.pearson, 4)
         if rank is not None:
             text += f" ({rank} similar)"
@@ -450,11 +488,25 @@ def _cycle_bars(cycles: CyclesResult) -> str:
                 css_class=f"bar {rank}" if rank else "bar",
             )
         )
-    chart = bar_chart(bars, title="Pearson r per cycle (in order)", domain=(0.0, 1.0))
+    chart = bar_chart(
+        bars,
+        title="Pearson r per cycle (in order)",
+        scale=DissimilarityScale.over(
+            [c.pearson for c in cycles.per_cycle if c.pearson is not None]
+        ),
+    )
+    if ranked:
+        caption = (
+            f"Most similar: cycle {esc(most)}; least similar: cycle {esc(least)} (indices as in "
+            "the JSON, from 0)."
+        )
+    elif len(cycles.per_cycle) == 1:
+        caption = "One cycle compared: there is no other to rank it against."
+    else:
+        caption = "No two cycles to rank: r is undefined in all but one of them, or in all."
     return (
-        f'<figure data-chart="cycle-pearson">{chart}<figcaption>Most similar: cycle '
-        f"{esc(most)}; least similar: cycle {esc(least)} (indices as in the JSON, "
-        "from 0).</figcaption></figure>"
+        f'<figure data-chart="cycle-pearson">{chart}<figcaption data-caption="cycle-rank">'
+        f"{caption}</figcaption></figure>"
     )
 
 

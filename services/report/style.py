@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Final
 
+from services.report.text import TEXT_STYLES
+
 # System fonts only: a web font would be a request, and the page makes none.
 CSS: Final = """
 :root { color-scheme: light; --ref: #1f5fa8; --cand: #d2552a; --ink: #1d232b; --muted: #5d6875;
@@ -30,9 +32,8 @@ ul.warnings li { margin: 2px 0; color: #7a4b00; }
 figure { margin: 8px 0 16px; }
 figcaption { font-weight: 600; margin: 4px 0; }
 .multiples { display: flex; flex-wrap: wrap; gap: 8px; }
-svg text { font-size: 11px; fill: var(--ink); }
-svg .panel-title { font-size: 12px; font-weight: 600; }
-svg .tick, svg .axis-label, svg .empty { fill: var(--muted); font-size: 10px; }
+svg text { fill: var(--ink); }
+svg .tick, svg .axis-label, svg .empty { fill: var(--muted); }
 svg .plot { fill: #fafbfc; stroke: var(--rule); }
 svg .grid { stroke: #e9edf1; stroke-width: 1; }
 svg .zero { stroke: var(--muted); stroke-width: 1; }
@@ -51,8 +52,33 @@ svg circle.peak { stroke: #fff; stroke-width: 1.5; }
 svg circle.peak.legs { fill: #17817a; }
 svg circle.peak.trunk { fill: #8e44ad; }
 svg circle.peak.arms { fill: #d68910; }
-svg .peak-label { font-size: 10px; }
+svg polyline.statistic, svg line.statistic { stroke: var(--ink); stroke-width: 1.6; fill: none; }
+svg line.threshold { stroke: #c0392b; stroke-width: 1.2; stroke-dasharray: 6 3; }
+svg line.threshold.neutral { stroke: var(--muted); }
+svg rect.cluster { fill: #f0b429; fill-opacity: 0.35; stroke: none; }
+svg rect.cluster.neutral { fill: var(--muted); fill-opacity: 0.25; }
+svg polyline.statistic.axis-x, svg line.statistic.axis-x,
+  svg line.threshold.axis-x { stroke: #1f77b4; }
+svg rect.cluster.axis-x { fill: #1f77b4; fill-opacity: 0.16; }
+svg polyline.statistic.axis-y, svg line.statistic.axis-y,
+  svg line.threshold.axis-y { stroke: #2ca02c; }
+svg rect.cluster.axis-y { fill: #2ca02c; fill-opacity: 0.16; }
+svg polyline.statistic.axis-z, svg line.statistic.axis-z,
+  svg line.threshold.axis-z { stroke: #9467bd; }
+svg rect.cluster.axis-z { fill: #9467bd; fill-opacity: 0.16; }
+figure.spm { max-width: 560px; }
+figure.spm figcaption { font-weight: normal; }
+p.spm-reason { background: #fbf6ea; padding: 6px 10px; border-left: 3px solid #f0b429; }
+table.difference tr.pooled th, table.difference tr.pooled td { font-weight: 600;
+  border-bottom: 2px solid var(--rule); }
+ul.columns { margin: 6px 0 12px; padding-left: 20px; color: var(--muted); }
+details { margin: 8px 0; }
 p.choice { background: #f2f6fa; padding: 6px 10px; border-left: 3px solid var(--ref); }
 footer { margin-top: 36px; color: var(--muted); border-top: 1px solid var(--rule);
   padding-top: 8px; }
-"""
+""" + "".join(
+    # The charts' fonts, from the table their layout is estimated with.
+    f"svg {'.' + name if name else 'text'} {{ font-size: {style.font_px:g}px;"
+    f"{' font-weight: 600;' if style.bold else ''} }}\n"
+    for name, style in TEXT_STYLES.items()
+)

@@ -12,13 +12,25 @@ area and the largest on the other. Ticks are chosen inside that range.
 
 from __future__ import annotations
 
+import dataclasses
 import html
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
+
+from services.report.text import (
+    Anchor,
+    Baseline,
+    Box,
+    fit_text,
+    style_of,
+    text_box,
+    text_width,
+)
 
 # A polyline of more points than this is averaged down (see ``downsample``).
 MAX_POINTS: Final = 600
@@ -170,16 +182,56 @@ class Series:
     data: Mapping[str, str] = field(default_factory=dict)  # data-* attributes of each polyline
 
 
+def text(
+    x: float,
+    y: float,
+    content: str,
+    css_class: str = "",
+    *,
+    anchor: Anchor = "start",
+    baseline: Baseline = "alphabetic",
+    data: Mapping[str, str] | None = None,
+) -> str:
+    """A ``<text>`` element, escaped; its font is ``style_of(css_class)``."""
+    values: dict[str, object] = {"x": fmt(x), "y": fmt(y)}
+    if css_class:
+        values["class"] = css_class
+    if anchor != "start":
+        values["text-anchor"] = anchor
+    if baseline != "alphabetic":
+        values["dominant-baseline"] = baseline
+    return f"<text{attrs({**values, **(data or {})})}>{esc(content)}</text>"
+
+
+def box_of(
+    x: float,
+    y: float,
+    content: str,
+    css_class: str = "",
+    *,
+    anchor: Anchor = "start",
+    baseline: Baseline = "alphabetic",
+) -> Box:
+    """Where ``text(x, y, content, css_class, ...)`` lands."""
+    style = style_of(css_class)
+    return text_box(x, y, content, style.font_px, anchor=anchor, baseline=baseline, bold=style.bold)
+
+
 @dataclass(frozen=True, slots=True)
 class Frame:
-    """A panel's size and its plot area inside it (pixels)."""
+    """A panel's size and its plot area inside it (pixels).
+
+    Above the plot area sit the title (baseline 14) and, over the column of y
+    tick labels, the y axis' unit; below it the x tick labels and, under them
+    at the right, the x axis' label. Nothing but the data is drawn inside.
+    """
 
     width: float = 370.0
-    height: float = 170.0
+    height: float = 190.0
     left: float = 52.0
-    right: float = 10.0
-    top: float = 22.0
-    bottom: float = 30.0
+    right: float = 16.0
+    top: float = 38.0
+    bottom: float = 34.0
 
     @property
     def x0(self) -> float:
@@ -196,6 +248,81 @@ class Frame:
     @property
     def y1(self) -> float:
         return self.top
+
+    @property
+    def plot(self) -> Box:
+        return Box(self.x0, self.y1, self.x1, self.y0)
+
+
+TITLE_BASELINE: Final = 14.0
+_TICK_GAP: Final = 5.0  # between a y tick label and the plot area
+_X_TICK_DROP: Final = 15.0  # the x tick labels' baseline below the plot area
+_UNIT_RISE: Final = 10.0  # the y unit's baseline above the plot area
+X_LABEL_DROP: Final = 29.0  # the x axis label's baseline below the plot area (under the ticks)
+
+
+def fitted(frame: Frame, x_ticks: Sequence[float], y_ticks: Sequence[float], y_label: str) -> Frame:
+    """``frame`` with its left and right margins widened where the tick labels or the y
+    unit would not fit (the plot area shrinks; it never grows)."""
+    widest = max(
+        [box_of(0.0, 0.0, label, "tick").x1 for label in (tick_label(v) for v in y_ticks)]
+        + [box_of(0.0, 0.0, y_label, "axis-label").x1],
+    )
+    left = max(frame.left, widest + _TICK_GAP + 3.0)
+    right = frame.right
+    if x_ticks:
+        half = box_of(0.0, 0.0, tick_label(x_ticks[-1]), "tick", anchor="middle").x1
+        right = max(right, half + 2.0)
+    return dataclasses.replace(frame, left=left, right=right)
+
+
+def thinned(values: Sequence[float], scale: Scale, y: float) -> list[float]:
+    """Every other tick dropped until the x tick labels along ``y`` stand apart (4 px)."""
+    kept = list(values)
+    while len(kept) > 2:
+        boxes = [box_of(scale(v), y, tick_label(v), "tick", anchor="middle") for v in kept]
+        if all(a.x1 + 4.0 <= b.x0 for a, b in itertools.pairwise(boxes)):
+            break
+        kept = kept[::2]
+    return kept
+
+
+def title_text(frame: Frame, title: str) -> str:
+    """The panel's title over the plot area, moved left or shortened to stay in the panel."""
+    room = frame.width - frame.x0 - 2.0
+    style = style_of("panel-title")
+    if text_width(title, style.font_px, bold=True) <= room:
+        return text(frame.x0, TITLE_BASELINE, title, "panel-title")
+    shown = fit_text(title, frame.width - 4.0, style.font_px, bold=True)
+    return text(2.0, TITLE_BASELINE, shown, "panel-title")
+
+
+def panel_head(frame: Frame, title: str, css_class: str = "panel") -> str:
+    """The ``<svg>`` start tag, its title and tooltip, and the plot area's rectangle."""
+    return (
+        f'<svg xmlns="http://www.w3.org/2000/svg" class="{esc(css_class)}" role="img"'
+        f' viewBox="0 0 {fmt(frame.width)} {fmt(frame.height)}"'
+        f' width="{fmt(frame.width)}" height="{fmt(frame.height)}"{attrs({"aria-label": title})}>'
+        f"<title>{esc(title)}</title>"
+        + title_text(frame, title)
+        + f'<rect class="plot" x="{fmt(frame.x0)}" y="{fmt(frame.y1)}"'
+        f' width="{fmt(frame.x1 - frame.x0)}" height="{fmt(frame.y0 - frame.y1)}"/>'
+    )
+
+
+def polylines(series: Series, x: np.ndarray, y: np.ndarray, x_scale: Scale, y_scale: Scale) -> str:
+    """One ``<polyline>`` per gap-free run of the series' points."""
+    parts = []
+    for run in segments(x, y):
+        points = " ".join(
+            f"{fmt(px)},{fmt(py)}"
+            for px, py in zip(x_scale.array(run[:, 0]), y_scale.array(run[:, 1]), strict=True)
+        )
+        parts.append(
+            f'<polyline class="{esc(series.css_class)}"{attrs(series.data)}'
+            f' data-points="{len(run)}" points="{points}"/>'
+        )
+    return "".join(parts)
 
 
 def line_panel(
@@ -222,141 +349,44 @@ def line_panel(
         prepared.append((s, *downsample(x, y, max_points)))
     xs = x_domain or extent([x for _, x, y in prepared if np.isfinite(y).any()])
     ys = extent([y for _, _, y in prepared])
-    head = (
-        f'<svg xmlns="http://www.w3.org/2000/svg" class="panel" role="img"'
-        f' viewBox="0 0 {fmt(frame.width)} {fmt(frame.height)}"'
-        f' width="{fmt(frame.width)}" height="{fmt(frame.height)}"{attrs({"aria-label": title})}>'
-        f"<title>{esc(title)}</title>"
-        f'<text class="panel-title" x="{fmt(frame.x0)}" y="14">{esc(title)}</text>'
-        f'<rect class="plot" x="{fmt(frame.x0)}" y="{fmt(frame.y1)}"'
-        f' width="{fmt(frame.x1 - frame.x0)}" height="{fmt(frame.y0 - frame.y1)}"/>'
-    )
     if xs is None or ys is None:
         middle_y = (frame.y0 + frame.y1) / 2
         return (
-            f'{head}<text class="empty" x="{fmt((frame.x0 + frame.x1) / 2)}"'
-            f' y="{fmt(middle_y)}" text-anchor="middle">no samples</text></svg>'
+            panel_head(frame, title)
+            + text((frame.x0 + frame.x1) / 2, middle_y, "no samples", "empty", anchor="middle")
+            + "</svg>"
         )
+    frame = fitted(frame, ticks(*xs), ticks(*ys), y_label)
     x_scale = Scale(xs[0], xs[1], frame.x0, frame.x1)
     y_scale = Scale(ys[0], ys[1], frame.y0, frame.y1)
-    parts = [head, _axes(x_scale, y_scale, frame, x_label, y_label)]
+    parts = [panel_head(frame, title), axes(x_scale, y_scale, frame, x_label, y_label)]
     for s, x, y in prepared:
-        for run in segments(x, y):
-            points = " ".join(
-                f"{fmt(px)},{fmt(py)}"
-                for px, py in zip(x_scale.array(run[:, 0]), y_scale.array(run[:, 1]), strict=True)
-            )
-            parts.append(
-                f'<polyline class="{esc(s.css_class)}"{attrs(s.data)}'
-                f' data-points="{len(run)}" points="{points}"/>'
-            )
+        parts.append(polylines(s, x, y, x_scale, y_scale))
     parts.append("</svg>")
     return "".join(parts)
 
 
-def _axes(x_scale: Scale, y_scale: Scale, frame: Frame, x_label: str, y_label: str) -> str:
+def axes(x_scale: Scale, y_scale: Scale, frame: Frame, x_label: str, y_label: str) -> str:
+    """Grid lines and tick labels of both axes, and each axis' label, all outside the plot."""
     parts = []
-    for value in ticks(x_scale.d0, x_scale.d1):
-        px = fmt(x_scale(value))
+    tick_y = frame.y0 + _X_TICK_DROP
+    for value in thinned(ticks(x_scale.d0, x_scale.d1), x_scale, tick_y):
+        px = x_scale(value)
         parts.append(
-            f'<line class="grid" x1="{px}" x2="{px}" y1="{fmt(frame.y1)}" y2="{fmt(frame.y0)}"/>'
-            f'<text class="tick" x="{px}" y="{fmt(frame.y0 + 12)}" text-anchor="middle">'
-            f"{esc(tick_label(value))}</text>"
+            f'<line class="grid" x1="{fmt(px)}" x2="{fmt(px)}" y1="{fmt(frame.y1)}"'
+            f' y2="{fmt(frame.y0)}"/>'
+            + text(px, tick_y, tick_label(value), "tick", anchor="middle")
         )
     for value in ticks(y_scale.d0, y_scale.d1):
-        py = fmt(y_scale(value))
+        py = y_scale(value)
         parts.append(
-            f'<line class="grid" x1="{fmt(frame.x0)}" x2="{fmt(frame.x1)}" y1="{py}" y2="{py}"/>'
-            f'<text class="tick" x="{fmt(frame.x0 - 4)}" y="{py}" text-anchor="end"'
-            f' dominant-baseline="middle">{esc(tick_label(value))}</text>'
-        )
+            f'<line class="grid" x1="{fmt(frame.x0)}" x2="{fmt(frame.x1)}" y1="{fmt(py)}"'
+            f' y2="{fmt(py)}"/>'
+            + text(frame.x0 - _TICK_GAP, py, tick_label(value), "tick", anchor="end",
+                   baseline="middle")
+        )  # fmt: skip
     parts.append(
-        f'<text class="axis-label" x="{fmt(frame.x1)}" y="{fmt(frame.height - 4)}"'
-        f' text-anchor="end">{esc(x_label)}</text>'
-        f'<text class="axis-label" x="{fmt(frame.x0 + 4)}" y="{fmt(frame.y1 + 10)}">'
-        f"{esc(y_label)}</text>"
-    )
-    return "".join(parts)
-
-
-@dataclass(frozen=True, slots=True)
-class Bar:
-    """One row of a bar chart: ``value`` drawn, ``text`` printed beside it and in the tooltip."""
-
-    label: str
-    value: float | None  # None: undefined, drawn as an empty row that says so
-    text: str
-    tooltip: str
-    data: Mapping[str, str] = field(default_factory=dict)  # more data-* attributes of the rect
-    css_class: str = "bar"
-
-
-def bar_chart(
-    bars: Sequence[Bar],
-    *,
-    title: str,
-    domain: tuple[float, float] | None = None,
-    width: float = 560.0,
-    label_width: float = 150.0,
-    row_height: float = 16.0,
-    value_width: float = 70.0,
-) -> str:
-    """Horizontal bars from 0 to each value, one row per bar in the given order.
-
-    The value range is ``domain`` widened to take in 0 (each bar starts at 0)
-    and every value. Each bar is a ``<rect>`` with ``data-label``
-    and ``data-value`` (the value's shortest round-trip text, ``null`` when
-    undefined) and a ``<title>`` tooltip.
-    """
-    top, bottom = 26.0, 22.0
-    height = top + row_height * max(len(bars), 1) + bottom
-    x0, x1 = label_width, width - value_width
-    values = [b.value for b in bars if b.value is not None and math.isfinite(b.value)]
-    low, high = domain or (0.0, 0.0)
-    # A value outside ``domain`` widens it rather than leaving the chart.
-    low, high = min([low, 0.0, *values]), max([high, 0.0, *values])
-    if low == high:
-        high = low + 1.0
-    scale = Scale(low, high, x0, x1)
-    parts = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" class="bars" role="img"'
-        f' viewBox="0 0 {fmt(width)} {fmt(height)}" width="{fmt(width)}"'
-        f' height="{fmt(height)}"{attrs({"aria-label": title})}>'
-        f"<title>{esc(title)}</title>"
-        f'<text class="panel-title" x="0" y="14">{esc(title)}</text>'
-    ]
-    for value in ticks(low, high):
-        px = fmt(scale(value))
-        parts.append(
-            f'<line class="grid" x1="{px}" x2="{px}" y1="{fmt(top)}"'
-            f' y2="{fmt(height - bottom)}"/><text class="tick" x="{px}"'
-            f' y="{fmt(height - bottom + 12)}" text-anchor="middle">{esc(tick_label(value))}</text>'
-        )
-    zero = scale(0.0)
-    for row, bar in enumerate(bars):
-        y = top + row * row_height
-        middle = fmt(y + row_height / 2)
-        defined = bar.value is not None and math.isfinite(bar.value)
-        end = scale(bar.value) if defined and bar.value is not None else zero
-        rect = {
-            "class": bar.css_class,
-            "x": fmt(min(zero, end)),
-            "y": fmt(y + 2),
-            "width": fmt(abs(end - zero)),
-            "height": fmt(row_height - 4),
-            "data-label": bar.label,
-            "data-value": data_number(bar.value),
-            **bar.data,
-        }
-        parts.append(
-            f'<text class="bar-label" x="{fmt(x0 - 6)}" y="{middle}" text-anchor="end"'
-            f' dominant-baseline="middle">{esc(bar.label)}</text>'
-            f"<rect{attrs(rect)}><title>{esc(bar.tooltip)}</title></rect>"
-            f'<text class="bar-value" x="{fmt(max(zero, end) + 4)}" y="{middle}"'
-            f' dominant-baseline="middle">{esc(bar.text)}</text>'
-        )
-    parts.append(
-        f'<line class="zero" x1="{fmt(zero)}" x2="{fmt(zero)}" y1="{fmt(top)}"'
-        f' y2="{fmt(height - bottom)}"/></svg>'
+        text(frame.x1, frame.y0 + X_LABEL_DROP, x_label, "axis-label", anchor="end")
+        + text(frame.x0 - _TICK_GAP, frame.y1 - _UNIT_RISE, y_label, "axis-label", anchor="end")
     )
     return "".join(parts)

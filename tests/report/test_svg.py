@@ -8,12 +8,11 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from services.report.bars import Bar, bar_chart
 from services.report.svg import (
-    Bar,
     Frame,
     Scale,
     Series,
-    bar_chart,
     downsample,
     line_panel,
     segments,
