@@ -88,6 +88,7 @@ class LinearScale:
 # r above 1 - 1e-6 draws no bar: a difference a millionth of the variance is not one.
 FLOOR_EXPONENT: Final = -6
 _LOG2: Final = math.log10(2.0)  # 1 - r at r = -1, the largest there is
+_ROUNDING: Final = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,8 +108,9 @@ class DissimilarityScale:
         gaps = [1.0 - v for v in values if math.isfinite(v) and 1.0 - v > 0.0]
         if not gaps:
             return cls(FLOOR_EXPONENT, FLOOR_EXPONENT + 1.0)
-        low = max(FLOOR_EXPONENT, math.floor(math.log10(min(gaps))))
-        high = min(float(math.ceil(math.log10(max(gaps)))), _LOG2)
+        # 1 - 0.9999 is 9.9999999999989e-05 in doubles: its decade is still -4.
+        low = max(FLOOR_EXPONENT, math.floor(math.log10(min(gaps)) + _ROUNDING))
+        high = min(float(math.ceil(math.log10(max(gaps)) - _ROUNDING)), _LOG2)
         return cls(low, high if high > low else low + 1.0)
 
     @property

@@ -21,6 +21,7 @@ from services.report.svg import MAX_POINTS
 from services.report.trajectories import aligned_traces
 from tests.report.conftest import HOSTILE
 from tests.report.dom import bars, elements, point_count, polylines
+from tests.report.geometry import charts_in, problems
 
 # Model points kept: the treadmill file's 62 points (36 of them Plug-in Gait
 # segment frames) are all compared, as the tests below count them.
@@ -200,3 +201,83 @@ def test_options_in_short_name_what_differs_from_the_defaults() -> None:
     # point: that is what differs.
     v1 = parse_options({"schema_version": 1, "method": "frame_by_frame"}).model_dump()
     assert options_in_short(v1) == 'markers.model_points="keep", preprocess.resample=false'
+
+
+def test_no_label_of_any_chart_overlaps_another_the_plot_or_leaves_its_svg(
+    cycles_page: tuple[str, dict[str, Any]],
+) -> None:
+    page, _ = cycles_page
+    charts = charts_in(page)
+    panels = [chart for _, chart in charts if chart.plots]
+    # 2 x 6 line panels, 3 bar charts and the 2 legends.
+    assert len(panels) == 12 and len(charts) == 17
+    assert [p for _, chart in charts for p in problems(chart)] == []
+    # The y unit sits over the tick labels, above the plot area, not inside it.
+    for chart in panels:
+        (unit,) = [label for label in chart.labels if label.text == "mm"]
+        (plot,) = chart.plots
+        assert unit.box.y1 <= plot.y0 and unit.box.x1 <= plot.x0
+
+
+def test_the_r_bars_say_their_scale(cycles_page: tuple[str, dict[str, Any]]) -> None:
+    page, _ = cycles_page
+    (note,) = [e for e in elements(page) if e.attrs.get("data-note") == "r-scale"]
+    assert "1 − r on a log scale" in note.text
+    # Both r charts (per marker, per cycle) print the scale under their ticks.
+    assert page.count("1 − r, log scale (ticks give r)") == 2
+
+
+def test_pooled_values_that_are_means_over_channels_say_so(
+    cycles_page: tuple[str, dict[str, Any]],
+) -> None:
+    page, result = cycles_page
+    rows = [e for e in elements(page) if e.tag == "tr" and "data-indicator" in e.attrs]
+    # The indicators' table (the per-cycle one has rows of the same keys, without the column).
+    rows = [row for row in rows if len(row.children) == 8]
+    said = {row.attrs["data-indicator"]: row.children[-1].text for row in rows}
+    assert said == {
+        **dict.fromkeys(("pearson", "mse", "rmse", "mae"), "from every sample at once"),
+        "rmse_pct_rom": "pooled RMSE over the mean of the channels' ROM",
+        **dict.fromkeys(
+            ("cmc", "linear_fit.a1", "linear_fit.a0", "linear_fit.r2"), "mean over channels"
+        ),
+    }
+    (note,) = [e for e in elements(page) if e.attrs.get("data-note") == "pooled"]
+    assert "the pooled fit R² is not the square of the pooled r" in note.text
+    # And so it is: the pooled R² is the mean of the 62 x 3 channels' R² (none undefined,
+    # no weights), and not the pooled r squared.
+    channels = [r2 for e in result["per_marker"] for r2 in e["per_axis"]["linear_fit"]["r2"]]
+    assert len(channels) == 186 and None not in channels
+    pooled = result["indicators"]["linear_fit"]["r2"]
+    assert pooled == pytest.approx(float(np.mean(channels)), rel=1e-9)
+    assert abs(pooled - result["indicators"]["pearson"] ** 2) > 0.01
+
+
+def test_one_cycle_is_not_ranked_most_and_least_similar_against_itself(
+    treadmill: Recording,
+) -> None:
+    moved = treadmill.positions_mm.copy()
+    moved[..., 1] += 4.0
+    candidate = dataclasses.replace(treadmill, positions_mm=moved)
+    page, result = _page(treadmill, candidate, {"cycles": {"mode": "whole"}})
+    cycles = result["cycles"]
+    assert len(cycles["per_cycle"]) == 1 and cycles["most_similar"] == cycles["least_similar"] == 0
+    found = elements(page)
+    (caption,) = [e for e in found if e.attrs.get("data-caption") == "cycle-rank"]
+    assert caption.text == "One cycle compared: there is no other to rank it against."
+    assert "least similar: cycle" not in page and "(most similar)" not in page
+    rects = [e for e in found if e.tag == "rect" and e.chart == "cycle-pearson"]
+    assert len(rects) == 1 and "data-rank" not in rects[0].attrs
+
+
+def test_two_cycles_or_more_name_the_most_and_least_similar(
+    cycles_page: tuple[str, dict[str, Any]],
+) -> None:
+    page, result = cycles_page
+    cycles = result["cycles"]
+    assert cycles["most_similar"] != cycles["least_similar"]
+    (caption,) = [e for e in elements(page) if e.attrs.get("data-caption") == "cycle-rank"]
+    assert caption.text.startswith(
+        f"Most similar: cycle {cycles['most_similar']}; least similar: cycle "
+        f"{cycles['least_similar']}"
+    )
