@@ -373,3 +373,63 @@ def test_bad_rowing_and_marker_options_are_a_422_naming_the_field(
     body = assert_problem(response, 422, "invalid_options")
     # The handle is missing from both recordings: named once for each.
     assert {e["field"] for e in body["errors"]} == {field}
+
+
+def test_a_comparison_with_spm_serves_its_charts_from_the_stored_curves(
+    api: httpx.Client, tmp_path: Path
+) -> None:
+    # Issue 14's late arms, uploaded, compared by the worker, and the page served.
+    ids = []
+    for name, perturbations in (("steady", ()), ("late", (parse_perturbation("late-arms:0.3"),))):
+        synth = synth_rowing(variability=0.03, perturbations=perturbations)
+        path = tmp_path / f"{name}.c3d"
+        write_c3d(path, synth.positions_mm, synth.labels, synth.rate_hz)
+        response = upload(api, path)
+        assert response.status_code in (200, 201), response.text
+        ids.append(response.json()["id"])
+    options = {"cycles": {"mode": "marker", "marker": "HANDLE", "axis": "-x"}, "spm": {}}
+    comparison = _compare(api, ids[0], ids[1], options)
+    assert comparison["status"] == "succeeded", comparison
+    spm = comparison["result"]["spm"]
+    assert comparison["result"]["curves"]["spm_statistic"] is True
+    found = elements(_served(api, comparison["id"], tmp_path, "?markers=HANDLE,LSHO").read_text())
+    for label in ("HANDLE", "LSHO"):
+        (entry,) = [m for m in spm["markers"] if m["label"] == label]
+        figure = [e for e in found if e.tag == "figure" and e.attrs.get("data-marker") == label
+                  and e.chart == "spm"]  # fmt: skip
+        assert len(figure) == 1
+        inside = _descendants(figure[0])
+        rects = [e for e in inside if e.tag == "rect" and "data-start-pct" in e.attrs]
+        assert [
+            (float(e.attrs["data-start-pct"]), float(e.attrs["data-end-pct"])) for e in rects
+        ] == [(c["start_pct"], c["end_pct"]) for c in entry["clusters"]]
+        (threshold,) = [e for e in inside if e.tag == "line" and "data-threshold" in e.attrs]
+        assert float(threshold.attrs["data-threshold"]) == entry["threshold"]
+        # The statistic curve came from the stored curves: one point per cycle point.
+        (curve,) = [e for e in inside if e.tag == "polyline"]
+        assert point_count(curve) == spm["points"] == 101
+    assert _by_label(spm, "HANDLE")["clusters"] and _by_label(spm, "LSHO")["clusters"] == []
+    difference = comparison["result"]["difference"]
+    cells = {
+        (e.attrs["data-marker"], e.attrs["data-quantity"]): e.attrs["data-value"]
+        for e in found
+        if e.tag == "td" and e.chart is None and "data-quantity" in e.attrs
+        and "data-marker" in e.attrs
+    }  # fmt: skip
+    assert cells[("pooled", "timing")] == _text(difference["pooled"]["timing"])
+    handle = _by_label({"markers": difference["per_marker"]}, "HANDLE")
+    assert cells[("HANDLE", "timing")] == _text(handle["timing"]) and handle["timing"] > 0
+
+
+def _by_label(section: dict[str, Any], label: str) -> dict[str, Any]:
+    (entry,) = [m for m in section["markers"] if m["label"] == label]
+    return entry
+
+
+def _descendants(element: Element) -> list[Element]:
+    found, stack = [], list(element.children)
+    while stack:
+        e = stack.pop()
+        found.append(e)
+        stack += e.children
+    return found
