@@ -61,11 +61,13 @@ def _links(services: ServicesDep, comparison_id: uuid.UUID) -> Links:
     "/{comparison_id}/report",
     response_class=HTMLResponse,
     summary="A comparison's report: one self-contained HTML page",
-    description="The indicators with their units and meaning, the warnings, per-marker r and "
-    "RMSE as bars, the trajectories of chosen markers (reference over candidate, x, y and z), "
-    "and per cycle when cycles were compared. Inline SVG and CSS only: the page fetches "
-    "nothing and needs no script. `markers` picks the markers drawn (comma-separated labels); "
-    "by default the 3 least similar by r.",
+    description="The indicators with their units and meaning, the warnings, per-marker r (as "
+    "1 - r on a log scale) and RMSE as bars, the trajectories of chosen markers (reference "
+    "over candidate, x, y and z), per cycle when cycles were compared, the SPM statistic of "
+    "the chosen markers with its threshold and clusters (option `spm`), and each marker's "
+    "difference decomposed (offset, gain, timing, shape). Inline SVG and CSS only: the page "
+    "fetches nothing and needs no script. `markers` picks the markers drawn (comma-separated "
+    "labels); by default the 3 least similar by r.",
     responses={**_RESPONSES, 422: _PROBLEM},
 )
 def report(
