@@ -61,17 +61,23 @@ def test_identical_and_opposite_curves_sit_at_the_ends_of_the_r_scale() -> None:
 
 
 def test_a_value_with_a_long_text_widens_its_column_instead_of_being_clipped() -> None:
-    text = "0.9984 (most similar)"
+    # The least similar cycle's bar runs to the end of the bar area (1 - r = 0.01, the
+    # top decade), and its text after it.
+    text = "0.9900 (least similar)"
     svg = bar_chart(
-        [Bar("cycle 0", 0.9984, text, ""), Bar("cycle 1", 0.9991, "0.9991", "")],
+        [Bar("cycle 0", 0.99, text, ""), Bar("cycle 1", 0.9991, "0.9991 (most similar)", "")],
         title="Pearson r per cycle",
-        scale=DissimilarityScale.over([0.9984, 0.9991]),
+        scale=DissimilarityScale.over([0.99, 0.9991]),
     )
     root = ET.fromstring(svg)
     width = float(root.attrib["width"])
+    rect = next(r for r in root.iter(f"{SVG}rect") if r.attrib["data-label"] == "cycle 0")
     (label,) = [t for t in root.iter(f"{SVG}text") if t.text == text]
     # The text starts 4 px after its bar and ends inside the SVG, with the font's widths.
-    assert float(label.attrib["x"]) + text_width(text, 11.0) <= width
+    end = float(rect.attrib["x"]) + float(rect.attrib["width"])
+    assert float(label.attrib["x"]) == pytest.approx(end + 4.0, abs=2 * PX)
+    assert end + 4.0 + text_width(text, 11.0) <= width
+    assert width - end > 70.0  # wider than the column's least
     assert [p for _, chart in charts_in(svg) for p in problems(chart)] == []
 
 
