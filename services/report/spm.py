@@ -43,6 +43,7 @@ from services.results.model import (
     MarkerHotelling,
     MarkerNotTested,
     MarkerTtest,
+    SignedSpmCluster,
     SpmAxis,
     SpmCluster,
     SpmNotTested,
@@ -193,10 +194,9 @@ def _clusters(
         }
         if axis is not None:
             data["data-axis"] = axis
-            data["data-sign"] = str(getattr(cluster, "sign", ""))
-        tip = f"{number(cluster.start_pct, 1)}–{number(cluster.end_pct, 1)} % of the cycle, " + (
-            f"p {_p(cluster.p)}" + (f", along {axis}" if axis else "")
-        )
+        if isinstance(cluster, SignedSpmCluster):
+            data["data-sign"] = str(cluster.sign)
+        tip = f"{_cluster_text(cluster)}, of the cycle" + (f" along {axis}" if axis else "")
         parts.append(
             f'<rect class="cluster{f" axis-{axis}" if axis else ""}"{attrs(data)}'
             f' x="{fmt(x_scale(start))}" y="{fmt(frame.y1)}"'
@@ -232,15 +232,16 @@ def _p(value: float) -> str:
     return "< 0.001" if value < 0.001 else f"{value:.3f}"
 
 
+def _cluster_text(cluster: SpmCluster) -> str:
+    """``12.0–31.5 % (p 0.004)``, and with t which way the candidate lies."""
+    how = f"p {_p(cluster.p)}"
+    if isinstance(cluster, SignedSpmCluster):
+        how += ", the candidate " + ("above" if cluster.sign > 0 else "below")
+    return f"{number(cluster.start_pct, 1)}–{number(cluster.end_pct, 1)} % ({how})"
+
+
 def _clusters_text(clusters: Sequence[SpmCluster]) -> str:
-    if not clusters:
-        return "none"
-    return "; ".join(
-        f"{number(c.start_pct, 1)}–{number(c.end_pct, 1)} % (p {_p(c.p)}"
-        + (f", {'+' if getattr(c, 'sign', 1) > 0 else '−'}" if hasattr(c, "sign") else "")
-        + ")"
-        for c in clusters
-    )
+    return "; ".join(_cluster_text(c) for c in clusters) if clusters else "none"
 
 
 def _why(entry: MarkerNotTested | SpmNotTested) -> str:
