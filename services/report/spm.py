@@ -8,14 +8,18 @@ across the plot's height. Everything drawn carries its numbers:
 ``data-axis``, ``data-sign`` with t), and its x and width are those
 percentages through the chart's x scale; ``line.threshold`` has
 ``data-threshold``; ``polyline.statistic`` has ``data-marker`` (and
-``data-axis``). A marker the test could not be run on says why, in words.
+``data-axis``). A T² that peaks more than ``ROOT_SCALE_RATIO`` times its
+threshold is drawn on a square-root scale (T, ticks labelled in T²), which
+keeps the threshold off the zero line; the legend says so. A marker the test
+could not be run on says why, in words.
 Then a table of every marker's test.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -36,6 +40,7 @@ from services.report.svg import (
     panel_head,
     polylines,
     text,
+    tick_label,
     ticks,
 )
 from services.results.curves import Curves
@@ -63,6 +68,8 @@ CHART_FRAME: Final = Frame(width=560.0, height=222.0, left=52.0, right=16.0, top
 _LEGEND_ROW: Final = 16.0
 _SWATCH: Final = 18.0
 _HEADROOM: Final = 1.08  # the y range goes a little past the larger of threshold and maximum
+# T² is drawn on a square-root scale when it peaks more than this many times its threshold.
+ROOT_SCALE_RATIO: Final = 10.0
 
 MarkerSpmEntry = MarkerHotelling | MarkerTtest | MarkerNotTested
 
@@ -125,12 +132,22 @@ def spm_chart(
     adds to it."""
     tested: dict[str, SpmAxis] = {}
     legend: list[_LegendItem] = [_LegendItem("cluster", "rect", "significant cluster")]
+    y_format: Callable[[float], str] = tick_label
+    rooted = False
     if isinstance(entry, MarkerHotelling):
-        y_domain = (0.0, max(entry.threshold, entry.max_statistic) * _HEADROOM)
+        peak = max(entry.threshold, entry.max_statistic)
+        # A T² peaking far above its threshold would flatten the threshold onto 0: its
+        # square root, the T the test's distance is, keeps both in view.
+        rooted = peak > ROOT_SCALE_RATIO * entry.threshold
+        if rooted:
+            y_domain = (0.0, math.sqrt(peak) * _HEADROOM)
+            y_format = _squared
+        else:
+            y_domain = (0.0, peak * _HEADROOM)
         y_label, title = "T²", f"{entry.label} · {_TESTS['hotellings2']}"
         threshold = f"threshold {number(entry.threshold, 2)} (α {alpha:g})"
         legend[:0] = [
-            _LegendItem("statistic", "line", "T²"),
+            _LegendItem("statistic", "line", "T², square-root scale" if rooted else "T²"),
             _LegendItem("threshold", "line", threshold),
         ]
     else:
@@ -143,7 +160,7 @@ def spm_chart(
             for axis, a in tested.items()
         ] + [_LegendItem("threshold neutral", "line", f"± threshold (α {alpha:g})")]
         legend[-1] = _LegendItem("cluster neutral", "rect", "cluster (in its axis' colour)")
-    frame = fitted(frame, ticks(0.0, 100.0), ticks(*y_domain), y_label)
+    frame = fitted(frame, ticks(0.0, 100.0), ticks(*y_domain), y_label, y_format)
     placed = _legend_layout(legend, frame)
     rows = 1 + max(row for _, _, row in placed)
     legend_top = frame.y0 + frame.bottom
@@ -157,16 +174,18 @@ def spm_chart(
     parts = [
         panel_head(frame, title, "panel spm"),
         _clusters(entry, tested, x_scale, frame),
-        axes(x_scale, y_scale, frame, "% of the cycle", y_label),
+        axes(x_scale, y_scale, frame, "% of the cycle", y_label, y_format),
     ]
     if isinstance(entry, MarkerHotelling):
-        parts.append(_threshold(entry.threshold, y_scale, frame, None))
+        at = math.sqrt(entry.threshold) if rooted else entry.threshold
+        parts.append(_threshold(entry.threshold, at, y_scale, frame, None))
         if statistic is not None and np.ndim(statistic) == 1:
-            parts.append(_curve(entry.label, statistic, None, x_scale, y_scale))
+            drawn = np.sqrt(np.maximum(statistic, 0.0)) if rooted else statistic
+            parts.append(_curve(entry.label, drawn, None, x_scale, y_scale))
     else:
         for axis, found in tested.items():
-            parts.append(_threshold(found.threshold, y_scale, frame, axis))
-            parts.append(_threshold(-found.threshold, y_scale, frame, axis))
+            parts.append(_threshold(found.threshold, found.threshold, y_scale, frame, axis))
+            parts.append(_threshold(-found.threshold, -found.threshold, y_scale, frame, axis))
             if statistic is not None and np.ndim(statistic) == 2:
                 column = statistic[:, AXES.index(axis)]
                 parts.append(_curve(entry.label, column, axis, x_scale, y_scale))
@@ -206,12 +225,13 @@ def _clusters(
     return "".join(parts)
 
 
-def _threshold(value: float, y_scale: Scale, frame: Frame, axis: str | None) -> str:
+def _threshold(value: float, at: float, y_scale: Scale, frame: Frame, axis: str | None) -> str:
+    """The threshold ``value``'s line, drawn at ``at`` on ``y_scale``."""
     data = {"data-threshold": data_number(value)}
     if axis is not None:
         data["data-axis"] = axis
     css = "threshold" + (f" axis-{axis}" if axis else "")
-    py = fmt(y_scale(value))
+    py = fmt(y_scale(at))
     return (
         f'<line class="{css}"{attrs(data)} x1="{fmt(frame.x0)}" x2="{fmt(frame.x1)}"'
         f' y1="{py}" y2="{py}"/>'
@@ -226,6 +246,11 @@ def _curve(label: str, values: np.ndarray, axis: str | None, x_scale: Scale, y_s
         data["data-axis"] = axis
     css = "statistic" + (f" axis-{axis}" if axis else "")
     return polylines(Series(x, y, css, data), x, y, x_scale, y_scale)
+
+
+def _squared(root: float) -> str:
+    """A square-root axis' tick (round in T) labelled with the T² it stands for."""
+    return tick_label(round(root * root, 9))
 
 
 def _p(value: float) -> str:

@@ -16,7 +16,7 @@ import dataclasses
 import html
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
@@ -261,11 +261,17 @@ _UNIT_RISE: Final = 10.0  # the y unit's baseline above the plot area
 X_LABEL_DROP: Final = 29.0  # the x axis label's baseline below the plot area (under the ticks)
 
 
-def fitted(frame: Frame, x_ticks: Sequence[float], y_ticks: Sequence[float], y_label: str) -> Frame:
-    """``frame`` with its left and right margins widened where the tick labels or the y
-    unit would not fit (the plot area shrinks; it never grows)."""
+def fitted(
+    frame: Frame,
+    x_ticks: Sequence[float],
+    y_ticks: Sequence[float],
+    y_label: str,
+    y_format: Callable[[float], str] = tick_label,
+) -> Frame:
+    """``frame`` with its left and right margins widened where the tick labels (the y ones
+    written by ``y_format``) or the y unit would not fit (the plot area shrinks, never grows)."""
     widest = max(
-        [box_of(0.0, 0.0, label, "tick").x1 for label in (tick_label(v) for v in y_ticks)]
+        [box_of(0.0, 0.0, label, "tick").x1 for label in (y_format(v) for v in y_ticks)]
         + [box_of(0.0, 0.0, y_label, "axis-label").x1],
     )
     left = max(frame.left, widest + _TICK_GAP + 3.0)
@@ -366,8 +372,16 @@ def line_panel(
     return "".join(parts)
 
 
-def axes(x_scale: Scale, y_scale: Scale, frame: Frame, x_label: str, y_label: str) -> str:
-    """Grid lines and tick labels of both axes, and each axis' label, all outside the plot."""
+def axes(
+    x_scale: Scale,
+    y_scale: Scale,
+    frame: Frame,
+    x_label: str,
+    y_label: str,
+    y_format: Callable[[float], str] = tick_label,
+) -> str:
+    """Grid lines and tick labels of both axes, and each axis' label, all outside the plot;
+    ``y_format`` writes a y tick's label from its value on ``y_scale``."""
     parts = []
     tick_y = frame.y0 + _X_TICK_DROP
     for value in thinned(ticks(x_scale.d0, x_scale.d1), x_scale, tick_y):
@@ -382,7 +396,7 @@ def axes(x_scale: Scale, y_scale: Scale, frame: Frame, x_label: str, y_label: st
         parts.append(
             f'<line class="grid" x1="{fmt(frame.x0)}" x2="{fmt(frame.x1)}" y1="{fmt(py)}"'
             f' y2="{fmt(py)}"/>'
-            + text(frame.x0 - _TICK_GAP, py, tick_label(value), "tick", anchor="end",
+            + text(frame.x0 - _TICK_GAP, py, y_format(value), "tick", anchor="end",
                    baseline="middle")
         )  # fmt: skip
     parts.append(

@@ -301,3 +301,42 @@ def test_without_cycles_the_timing_is_in_seconds(treadmill: Recording) -> None:
         | _expected(next(e for e in difference.per_marker if e.label == "LASIS"), "LASIS")
     )
     assert any(e.tag == "th" and e.text == "timing (s)" for e in found)
+
+
+def test_a_t2_far_above_its_threshold_is_drawn_on_a_square_root_scale() -> None:
+    reference = synth_rowing(variability=0.03).as_recording()
+    candidate = synth_rowing(variability=0.03, perturbations=[LateArms(0.3)]).as_recording()
+    options = {"cycles": {"mode": "marker", "marker": "HANDLE", "axis": "-x"}, "spm": {}}
+    page, analysis = render(reference, candidate, options, "HANDLE")
+    assert analysis.result.spm is not None and analysis.curves is not None
+    entry = next(e for e in analysis.result.spm.markers if e.label == "HANDLE")
+    assert isinstance(entry, MarkerHotelling)
+    # The late arms: T² peaks some 250 times its threshold, which a linear axis lays on 0.
+    assert entry.max_statistic > 100 * entry.threshold
+    (root,) = _spm_svgs(page).values()
+    _, _, y0, y1 = _plot(root)
+    top = 1.08 * np.sqrt(entry.max_statistic)
+
+    def y(value: Any) -> Any:
+        return y0 - (y0 - y1) * np.sqrt(value) / top
+
+    (line,) = [e for e in root.iter(f"{SVG}line") if "data-threshold" in e.attrib]
+    assert float(line.attrib["y1"]) == pytest.approx(y(entry.threshold), abs=PX)
+    assert y0 - float(line.attrib["y1"]) > 5.0  # clear of the zero line
+    (curve,) = list(root.iter(f"{SVG}polyline"))
+    points = np.array([p.split(",") for p in curve.attrib["points"].split()], dtype=float)
+    stored = analysis.curves.spm_statistic
+    assert stored is not None
+    expected = y(np.maximum(stored[analysis.curves.labels.index("HANDLE")], 0.0))
+    assert points[:, 1] == pytest.approx(expected, abs=PX)
+    # Each y tick is labelled with the T² it stands for, at the root of that T².
+    y_ticks = [
+        e
+        for e in root.iter(f"{SVG}text")
+        if e.attrib.get("class") == "tick" and e.attrib.get("dominant-baseline") == "middle"
+    ]
+    assert len(y_ticks) >= 3
+    for tick in y_ticks:
+        assert float(tick.attrib["y"]) == pytest.approx(y(float(tick.text or "")), abs=PX)
+    assert "T², square-root scale" in [t.text for t in root.iter(f"{SVG}text")]
+    assert [p for _, chart in charts_in(page) for p in problems(chart)] == []
