@@ -3,9 +3,12 @@
 ``load_report_input`` reads a succeeded comparison's result and recordings'
 details; ``report_page`` builds the page (header, indicators, warnings, per-marker bars,
 trajectories of chosen markers, the rowing strokes with ``rowing``
-(``services.report.rowing``), and per cycle when cycles were compared) from
-the stored result and the two recordings' parsed arrays; ``report_csv`` the
-per-marker table. Charts are hand-written inline SVG (``services.report.svg``).
+(``services.report.rowing``), per cycle when cycles were compared, the SPM charts
+with ``spm`` (``services.report.spm``) and the decomposition table
+(``services.report.difference``)) from the stored result, its curves and the two
+recordings' parsed arrays; ``report_csv`` the per-marker table. Charts are
+hand-written inline SVG (``services.report.svg``, ``services.report.bars``), laid
+out from the font's widths (``services.report.text``).
 """
 
 from services.report.data import ReportInput, load_report_input
