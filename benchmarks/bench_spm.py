@@ -29,7 +29,8 @@ clusters exist and are inferred. Measured in the same run:
    rest (spm1d's statistic and smoothness, the clusters; the decomposition runs
    in every comparison with cycles, so in both);
 7. a worker child's start, in a fresh interpreter: ``worker.app._init_child``
-   (the database and blob store left out: dummy URLs, never connected), then
+   (dummy database and Redis URLs, never connected: nothing connects before a
+   task; the blobs in a temporary directory), then
    whether spm1d is in ``sys.modules`` before the first comparison, and the
    first and second comparisons with ``spm`` timed (equal: nothing is imported
    per comparison).
@@ -44,9 +45,11 @@ import dataclasses
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -241,8 +244,6 @@ def _worker_child() -> None:
     before = {name: name in sys.modules for name in ("spm1d", "matplotlib")}
     import worker.app
 
-    # The child's database and blob store are not what this measures: never opened.
-    worker.app._open = lambda: None  # type: ignore[assignment,return-value]
     start = time.perf_counter()
     worker.app._init_child()
     started_s = time.perf_counter() - start
@@ -258,11 +259,13 @@ def _worker_child() -> None:
 
 
 def _worker_start() -> None:
+    data_dir = tempfile.mkdtemp(prefix="bench-spm-")
     environment = {
         **os.environ,
-        # worker.app refuses to load without them; _init_child's _open is replaced.
+        # worker.app refuses to load without them; nothing connects until a task runs.
         "DATABASE_URL": "postgresql+psycopg://bench@127.0.0.1:1/bench",
         "REDIS_URL": "redis://127.0.0.1:1/0",
+        "C3DSIM_DATA_DIR": data_dir,
     }
     done = subprocess.run(
         [sys.executable, __file__, "--as-worker-child"],
@@ -272,6 +275,7 @@ def _worker_start() -> None:
         env=environment,
         cwd=Path(__file__).resolve().parents[1],
     )
+    shutil.rmtree(data_dir, ignore_errors=True)
     found = json.loads(done.stdout.splitlines()[-1])
     first, second = found["times"]
     print(

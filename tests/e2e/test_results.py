@@ -340,5 +340,5 @@ def test_a_comparison_with_spm_stores_the_spm_and_its_statistic_curves(
     curve = np.array(statistic["markers"]["HANDLE"], dtype=float)
     assert curve.max() == pytest.approx(handle["max_statistic"], rel=1e-5)
     # Every pool child imported spm1d when it started, before any comparison ran.
-    ready = stack.wait_for_log("worker", lambda r: r.get("msg") == "worker child ready")
+    ready = stack.wait_for_log("worker", lambda r: r.get("msg") == "spm1d warmed up")
     assert ready and all(float(r["spm_warm_up_s"]) > 0.0 for r in ready)  # type: ignore[arg-type]
