@@ -104,6 +104,7 @@ def render(result: ComparisonResult, *, reference: Path, candidate: Path) -> lis
     ]
     lines += _alignment(result)
     lines += _issue_13(result)
+    lines += _differences(result)
     if result.anticorrelated:
         lines.append("the movements are anticorrelated (r < 0): mirrored or reversed?")
     lines.append("per axis")
@@ -177,10 +178,17 @@ def _alignment(result: ComparisonResult) -> list[str]:
         lines.append(
             f"cycles     reference {cycles.reference.count}, candidate "
             f"{cycles.candidate.count} ({cycles.pairing} pairing); per-cycle r "
-            f"mean {number(summary.mean, '.4f')}, sd {number(summary.sd, '.4f')}; "
-            f"most similar #{cycles.most_similar}, least #{cycles.least_similar}"
+            f"mean {number(summary.mean, '.4f')}, sd {number(summary.sd, '.4f')}"
+            + _ranking(cycles.most_similar, cycles.least_similar, len(cycles.per_cycle))
         )
     return lines
+
+
+def _ranking(most: int | None, least: int | None, compared: int) -> str:
+    # One cycle has nothing to be ranked against: "most #0, least #0" said nothing.
+    if compared < 2 or most is None or least is None:
+        return ""
+    return f"; most similar #{most}, least #{least}"
 
 
 def _issue_13(result: ComparisonResult) -> list[str]:
@@ -213,6 +221,55 @@ def _issue_13(result: ComparisonResult) -> list[str]:
                 f"model pts  set aside: reference {aside.reference}, candidate "
                 f'{aside.candidate} (markers.model_points "keep" compares them)'
             )
+    return lines
+
+
+def _differences(result: ComparisonResult) -> list[str]:
+    """Where in the cycle (SPM clusters) and what kind of difference (the pooled decomposition)."""
+    from services.results.model import MarkerHotelling, MarkerTtest, SpmAxis
+
+    lines: list[str] = []
+    if result.progression is not None and result.progression.dominates:
+        lines.append(
+            "progression the markers' common path dominates r (see warnings): "
+            '"space": {"mode": "translation", "translation": "centroid_path"} removes it'
+        )
+    spm = result.spm
+    if spm is not None:
+        found: list[str] = []
+        for marker in spm.markers:
+            spans: list[str] = []
+            if isinstance(marker, MarkerHotelling):
+                spans = [f"{c.start_pct:.1f}-{c.end_pct:.1f} %" for c in marker.clusters]
+            elif isinstance(marker, MarkerTtest):
+                for axis, entry in marker.per_axis.items():
+                    if isinstance(entry, SpmAxis):
+                        spans += [
+                            f"{axis}{'+-'[c.sign < 0]} {c.start_pct:.1f}-{c.end_pct:.1f} %"
+                            for c in entry.clusters
+                        ]
+            if spans:
+                found.append(f"{marker.label} {', '.join(spans)}")
+        tested = sum(isinstance(m, MarkerHotelling | MarkerTtest) for m in spm.markers)
+        lines.append(
+            f"SPM        {spm.test} at alpha {spm.alpha:g}, each marker alone (no correction "
+            f"across markers): {len(found)} of {tested} tested markers differ"
+            + (": " + "; ".join(found) if found else "")
+        )
+    difference = result.difference
+    if difference is not None:
+        pooled = difference.pooled
+        unit = "% of the cycle" if difference.timing_unit == "pct_cycle" else "s"
+        offset = pooled.offset_mm
+        gain = pooled.gain
+        lines.append(
+            "difference pooled offset "
+            + ("n/a" if offset is None else " ".join(number(v, ".2f") for v in offset))
+            + " mm, gain "
+            + ("n/a" if gain is None else " ".join(number(v, ".3f") for v in gain))
+            + f", timing {number(pooled.timing, '+.2f')} {unit}, "
+            f"shape RMSE {number(pooled.shape_rmse_mm, '.3g')} mm (per marker: --json)"
+        )
     return lines
 
 

@@ -266,3 +266,51 @@ def test_readable_compare_with_rowing_prints_each_recordings_strokes(
         assert abs(printed - spm) <= 0.3, lines[role]
     ratio = float(lines["candidate"].split("drive:recovery ")[1].split(";")[0])
     assert abs(ratio - 0.45 / 0.55) <= 0.03
+
+
+def test_readable_compare_with_spm_names_the_markers_and_spans_the_json_has(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    reference = _synth(tmp_path / "steady.c3d", "--variability", "0.03")
+    late = _synth(tmp_path / "late.c3d", "--variability", "0.03", "--perturb", "late-arms:0.3")
+    capsys.readouterr()  # what synth printed
+    options = json.dumps(
+        {"cycles": {"mode": "marker", "marker": "HANDLE", "axis": "-x"}, "spm": {"alpha": 0.05}}
+    )
+    argv = ["compare", str(reference), str(late), "--options", options]
+    result = _json(capsys, [*argv, "--json"])
+    assert main(argv) == 0
+    out = capsys.readouterr().out.splitlines()
+    (spm_line,) = [line for line in out if line.startswith("SPM ")]
+    differing = {m["label"]: m["clusters"] for m in result["spm"]["markers"] if m.get("clusters")}
+    assert {"HANDLE", "LWRI", "RWRI"} <= set(differing)
+    tested = sum("reason" not in m for m in result["spm"]["markers"])
+    assert f"{len(differing)} of {tested} tested markers differ" in spm_line
+    for label, clusters in differing.items():
+        spans = ", ".join(f"{c['start_pct']:.1f}-{c['end_pct']:.1f} %" for c in clusters)
+        assert f"{label} {spans}" in spm_line
+    (difference_line,) = [line for line in out if line.startswith("difference ")]
+    timing = result["difference"]["pooled"]["timing"]
+    assert f"timing {timing:+.2f} % of the cycle" in difference_line
+
+
+def test_readable_compare_ranks_cycles_only_when_there_are_two(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 2 strokes: one cycle from catch to catch; 3 strokes: two cycles.
+    for strokes, cycles in (("2", 1), ("3", 2)):
+        recording = _synth(tmp_path / f"rower{strokes}.c3d", "--strokes", strokes)
+        capsys.readouterr()  # what synth printed
+        argv = [
+            "compare",
+            str(recording),
+            str(recording),
+            "--options",
+            '{"cycles": {"mode": "auto"}}',
+        ]
+        result = _json(capsys, [*argv, "--json"])
+        assert len(result["cycles"]["per_cycle"]) == cycles
+        assert main(argv) == 0
+        (line,) = [x for x in capsys.readouterr().out.splitlines() if x.startswith("cycles ")]
+        ranked = f"most similar #{result['cycles']['most_similar']}, "
+        assert (ranked in line) is (cycles > 1), line
