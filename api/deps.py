@@ -47,7 +47,10 @@ class AppServices:
         )
 
 
-def get_services(request: Request) -> AppServices:
+# The two below are ``async`` only so that FastAPI calls them in the event loop:
+# a plain ``def`` dependency is run in its thread pool, a hand-off that cost
+# more per request than all they do.
+async def get_services(request: Request) -> AppServices:
     services: AppServices = request.app.state.services
     return services
 
@@ -55,7 +58,7 @@ def get_services(request: Request) -> AppServices:
 ServicesDep = Annotated[AppServices, Depends(get_services)]
 
 
-def get_settings(services: ServicesDep) -> Settings:
+async def get_settings(services: ServicesDep) -> Settings:
     return services.settings
 
 

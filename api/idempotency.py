@@ -101,7 +101,7 @@ class Idempotency:
             )
 
 
-def get_idempotency(
+async def get_idempotency(  # async: called in the loop, not a thread (api.deps)
     request: Request,
     services: ServicesDep,
     tenant_id: TenantDep,
