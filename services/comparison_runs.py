@@ -3,12 +3,12 @@
 Safe to run twice, and to rerun after a crash at any point. It claims the row
 (queued or running -> running) in one committed statement, computes outside
 any transaction, then writes the result in one transaction, keyed by
-``(comparison_id, algorithm_version)`` and replacing that result's marker
-rows. A comparison that already succeeded (or failed) is returned untouched.
+``(comparison_id, algorithm_version)`` (its marker rows are a view of it).
+A comparison that already succeeded (or failed) is returned untouched.
 
 Speed matters here (a worker runs dozens per second), so the statements are
-Core, not ORM units of work: one round trip to claim (autocommit), a handful
-to write.
+SQL text sent through the session's psycopg connection, prepared: one round
+trip to claim (autocommit), one statement to write the result and the status.
 """
 
 from __future__ import annotations
@@ -20,29 +20,15 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Final, cast
+from typing import Final
 
 import numpy as np
-from sqlalchemy import (
-    JSON,
-    Boolean,
-    Table,
-    Text,
-    bindparam,
-    delete,
-    literal,
-    literal_column,
-    text,
-)
-from sqlalchemy import cast as sql_cast
-from sqlalchemy.dialects.postgresql import UUID
-from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
 from services.analysis import pipeline
 from services.comparison_lifecycle import ComparisonStatus, transitions
-from services.db.models import ComparisonMarkerRow, ComparisonResultRow, utcnow
+from services.db.models import utcnow
 from services.errors import ComparisonNotFound
 from services.indicators import NothingToCompare
 from services.options import parse_options
@@ -58,29 +44,21 @@ logger = logging.getLogger(__name__)
 ALGORITHM_VERSION: Final = pipeline.ALGORITHM_VERSION
 INTERNAL_ERROR: Final = "internal_error"
 
-_RESULTS = cast(Table, ComparisonResultRow.__table__)
-_MARKERS = cast(Table, ComparisonMarkerRow.__table__)
-# What ``insert.excluded`` is, made once: building it per run cost more than the upsert.
-_EXCLUDED: Final = _RESULTS.alias("excluded")
-
-# The marker rows are the result's own per_marker entries, expanded in the
-# server from the JSONB just written: one statement whatever the marker count,
-# and nothing sent twice. Floats survive exactly: JSON holds their shortest
-# repr, which float8 reads back to the same double.
-_INSERT_MARKERS: Final = text(
-    """
-    INSERT INTO comparison_markers
-        (result_id, position, label, pearson, mse, rmse, frames, per_axis)
-    SELECT r.id, m.position - 1, m.marker->>'label',
-           (m.marker->>'pearson')::float8, (m.marker->>'mse')::float8,
-           (m.marker->>'rmse')::float8, (m.marker->>'frames')::integer,
-           (m.marker->'per_axis')::jsonb
-    FROM comparison_results AS r
-    CROSS JOIN LATERAL json_array_elements(r.result->'per_marker')
-        WITH ORDINALITY AS m(marker, position)
-    WHERE r.id = :result_id
-    """
-).bindparams(bindparam("result_id", type_=UUID(as_uuid=True)))
+# The result, upserted: keyed by comparison and algorithm version, a rerun
+# replaces what the earlier run wrote. The JSON goes as text and is kept as
+# written (a ``json`` column): never a dict the driver would encode again.
+# Its marker rows are a view of it (``comparison_markers``): nothing more to write.
+_RESULT_COLUMNS: Final = (
+    "result", "pearson", "mse", "rmse", "coverage", "frames_compared", "markers_compared",
+    "ezc3d_version", "numpy_version", "duration_ms", "computed_at",
+)  # fmt: skip
+_UPSERT_RESULT: Final = f"""
+INSERT INTO comparison_results (id, comparison_id, algorithm_version, {", ".join(_RESULT_COLUMNS)})
+VALUES (%(result_id)s, %(comparison_id)s, %(algorithm_version)s, %(result)s::json,
+    {", ".join(f"%({name})s" for name in _RESULT_COLUMNS[1:])})
+ON CONFLICT (comparison_id, algorithm_version) DO UPDATE
+SET {", ".join(f"{name} = EXCLUDED.{name}" for name in _RESULT_COLUMNS)}
+"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,54 +168,37 @@ def _write_result(
     duration_ms: float,
     public_url: str | None,
 ) -> int:
-    pooled = {
-        "pearson": result.indicators.pearson,
-        "mse": result.indicators.mse,
-        "rmse": result.indicators.rmse,
-        "coverage": result.coverage,
-        "frames_compared": result.frames_compared,
-        "markers_compared": result.markers_compared,
-    }
-    fields = {
-        **pooled,
-        # The compact text as the API serves it, sent as text: never a dict
-        # that the driver would encode again (and the json column keeps it).
-        "result": sql_cast(literal(result.to_json().decode(), Text), JSON),
+    """The result and the status ``succeeded``, one statement; the deliveries it enqueued."""
+    pooled = transitions.Pooled(
+        pearson=result.indicators.pearson,
+        mse=result.indicators.mse,
+        rmse=result.indicators.rmse,
+        coverage=result.coverage,
+        frames_compared=result.frames_compared,
+        markers_compared=result.markers_compared,
+    )
+    row = {
+        "result_id": uuid.uuid4(),
+        "comparison_id": comparison_id,
+        "algorithm_version": ALGORITHM_VERSION,
+        "result": result.to_json().decode(),
+        "pearson": pooled.pearson,
+        "mse": pooled.mse,
+        "rmse": pooled.rmse,
+        "coverage": pooled.coverage,
+        "frames_compared": pooled.frames_compared,
+        "markers_compared": pooled.markers_compared,
         "ezc3d_version": _ezc3d_version(),
         "numpy_version": np.__version__,
         "duration_ms": duration_ms,
         "computed_at": utcnow(),
     }
-    insert = pg_insert(_RESULTS).values(
-        id=uuid.uuid4(), comparison_id=comparison_id, algorithm_version=ALGORITHM_VERSION, **fields
-    )
-    upsert = insert.on_conflict_do_update(
-        index_elements=[_RESULTS.c.comparison_id, _RESULTS.c.algorithm_version],
-        # EXCLUDED, not the values again: the result JSON is sent and parsed once.
-        set_={name: _EXCLUDED.c[name] for name in fields},
-    ).returning(
-        _RESULTS.c.id,
-        # PostgreSQL leaves xmax at 0 on a freshly inserted row version and sets
-        # it when ON CONFLICT updated an existing one: only then can old marker
-        # rows exist, so only then is the DELETE's round trip spent.
-        literal_column("xmax = 0", Boolean).label("inserted"),
-    )
-    result_id, inserted = session.execute(upsert).one()
-    if not inserted:
-        session.execute(delete(_MARKERS).where(_MARKERS.c.result_id == result_id))
-    session.execute(_INSERT_MARKERS, {"result_id": result_id})
     finished = transitions.succeed(
         session,
         comparison_id,
         algorithm_version=ALGORITHM_VERSION,
-        pooled=transitions.Pooled(
-            pearson=result.indicators.pearson,
-            mse=result.indicators.mse,
-            rmse=result.indicators.rmse,
-            coverage=result.coverage,
-            frames_compared=result.frames_compared,
-            markers_compared=result.markers_compared,
-        ),
+        pooled=pooled,
+        along_with=(_UPSERT_RESULT, row),
     )
     if not finished.listened:
         return 0

@@ -16,21 +16,16 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Final, cast
 
-from sqlalchemy import Select, Table, bindparam, func, literal, or_, select, update
+from sqlalchemy import Select, Table, func, literal, select, update
 from sqlalchemy.orm import Session
 
 from services.comparison_lifecycle.status import CLAIMABLE, FINAL, ComparisonStatus
-from services.db.models import ComparisonRow, RecordingRow, utcnow
-from services.db.models_webhooks import WebhookEndpointRow
+from services.db.models import ComparisonRow, utcnow
 
 TOO_MANY_ATTEMPTS: Final = "too_many_attempts"
 
 _COMPARISONS = cast(Table, ComparisonRow.__table__)
-_RECORDINGS = cast(Table, RecordingRow.__table__)
-_REFERENCE = _RECORDINGS.alias("reference")
-_CANDIDATE = _RECORDINGS.alias("candidate")
 _C = _COMPARISONS.c
-_ENDPOINTS = cast(Table, WebhookEndpointRow.__table__)
 
 # What a reset clears: the run's own traces. The pooled columns and the
 # current result stay until a new result replaces them.
@@ -76,22 +71,6 @@ class Finished:
     listened: bool
 
 
-def _listened(status: ComparisonStatus) -> Any:
-    subscribed = (
-        select(_ENDPOINTS.c.id)
-        .where(
-            _ENDPOINTS.c.tenant_id == _C.tenant_id,
-            _ENDPOINTS.c.disabled_at.is_(None),
-            _ENDPOINTS.c.event_types.contains([f"comparison.{status}"]),
-        )
-        .exists()
-    )
-    return (_C.callback_url.is_not(None) | subscribed).label("listened")
-
-
-_LISTENED: Final = {status: _listened(status) for status in FINAL}
-
-
 def queued_row(
     *,
     tenant_id: uuid.UUID,
@@ -117,31 +96,30 @@ def queued_row(
     }
 
 
-# Built once: constructing an UPDATE with two aliased joins costs more than
-# sending it. The values are bound per call.
-_CLAIM: Final = (
-    update(_COMPARISONS)
-    .where(
-        _C.id == bindparam("comparison_id"),
-        _C.status.in_(CLAIMABLE),
-        # A running row is taken over only once its run cannot still be alive
-        # (it has outlived the task time limit): a duplicate message for a live
-        # run (the sweeper's re-publish beside a slow claim) must not run it twice.
-        or_(
-            _C.status != ComparisonStatus.RUNNING,
-            _C.started_at.is_(None),
-            _C.started_at <= bindparam("stale_before"),
-        ),
-        _REFERENCE.c.id == _C.reference_id,
-        _CANDIDATE.c.id == _C.candidate_id,
-    )
-    .values(
-        status=ComparisonStatus.RUNNING,
-        started_at=bindparam("now"),
-        attempts=_C.attempts + 1,
-    )
-    .returning(_REFERENCE.c.arrays_key, _CANDIDATE.c.arrays_key, _C.options)
-)
+def _driver(session: Session) -> Any:
+    """The session's psycopg connection, in the session's transaction (if it has one).
+
+    The run's statements go to it as SQL text, prepared by psycopg on repeat:
+    SQLAlchemy's statement machinery (cache keys, compiled-statement lookup,
+    result wrapping) cost more worker CPU than PostgreSQL spent on them.
+    """
+    return session.connection().connection.driver_connection
+
+
+_CLAIMABLE_SQL: Final = ", ".join(f"'{status}'" for status in CLAIMABLE)
+_CLAIM: Final = f"""
+UPDATE comparisons AS c
+SET status = '{ComparisonStatus.RUNNING}', started_at = %(now)s, attempts = c.attempts + 1
+FROM recordings AS reference, recordings AS candidate
+WHERE c.id = %(comparison_id)s AND c.status IN ({_CLAIMABLE_SQL})
+    -- A running row is taken over only once its run cannot still be alive
+    -- (it has outlived the task time limit): a duplicate message for a live
+    -- run (the sweeper's re-publish beside a slow claim) must not run it twice.
+    AND (c.status <> '{ComparisonStatus.RUNNING}' OR c.started_at IS NULL
+         OR c.started_at <= %(stale_before)s)
+    AND reference.id = c.reference_id AND candidate.id = c.candidate_id
+RETURNING reference.arrays_key, candidate.arrays_key, c.options
+"""
 
 
 def claim(
@@ -156,7 +134,7 @@ def claim(
     now = utcnow()
     stale_before = now - timedelta(seconds=running_stale_after_s)
     params = {"comparison_id": comparison_id, "now": now, "stale_before": stale_before}
-    row = session.execute(_CLAIM, params).one_or_none()
+    row = _driver(session).execute(_CLAIM, params, prepare=True).fetchone()
     return None if row is None else Claim(row[0], row[1], row[2])
 
 
@@ -165,50 +143,86 @@ def status_of(session: Session, comparison_id: uuid.UUID) -> ComparisonStatus | 
     return None if found is None else ComparisonStatus(found)
 
 
+# Whether anyone listens for the event (a callback_url, or an active endpoint
+# subscribed to it), known from the UPDATE itself: see ``Finished``.
+_LISTENED_SQL: Final = """
+c.callback_url IS NOT NULL OR EXISTS (
+    SELECT 1 FROM webhook_endpoints AS e
+    WHERE e.tenant_id = c.tenant_id AND e.disabled_at IS NULL
+        AND e.event_types @> ARRAY[%(event)s]::text[]
+)
+"""
+_SUCCEED: Final = f"""
+UPDATE comparisons AS c
+SET status = '{ComparisonStatus.SUCCEEDED}', finished_at = %(now)s,
+    algorithm_version = %(algorithm_version)s, error_code = NULL, error_message = NULL,
+    pearson = %(pearson)s, mse = %(mse)s, rmse = %(rmse)s, coverage = %(coverage)s,
+    frames_compared = %(frames_compared)s, markers_compared = %(markers_compared)s
+WHERE c.id = %(comparison_id)s
+RETURNING {_LISTENED_SQL}
+"""
+
+
 def succeed(
-    session: Session, comparison_id: uuid.UUID, *, algorithm_version: str, pooled: Pooled
+    session: Session,
+    comparison_id: uuid.UUID,
+    *,
+    algorithm_version: str,
+    pooled: Pooled,
+    along_with: tuple[str, dict[str, Any]] | None = None,
 ) -> Finished:
     """-> succeeded, with the pooled numbers of the result just written beside it.
 
-    Unguarded on purpose: the result was upserted in this transaction, and the
+    Unguarded on purpose: the result is upserted in this transaction, and the
     newest result is the current one whatever a concurrent run recorded.
+
+    ``along_with``: a data-modifying statement (SQL and its parameters, named
+    apart from this one's) run in the same statement, as a ``WITH``: the run
+    writes its result and this status in one round trip.
     """
-    listened = session.scalar(
-        update(_COMPARISONS)
-        .where(_C.id == comparison_id)
-        .values(
-            status=ComparisonStatus.SUCCEEDED,
-            finished_at=utcnow(),
-            algorithm_version=algorithm_version,
-            error_code=None,
-            error_message=None,
-            pearson=pooled.pearson,
-            mse=pooled.mse,
-            rmse=pooled.rmse,
-            coverage=pooled.coverage,
-            frames_compared=pooled.frames_compared,
-            markers_compared=pooled.markers_compared,
-        )
-        .returning(_LISTENED[ComparisonStatus.SUCCEEDED])
-    )
-    return Finished(listened=bool(listened))
+    params: dict[str, Any] = {
+        "comparison_id": comparison_id,
+        "now": utcnow(),
+        "algorithm_version": algorithm_version,
+        "pearson": pooled.pearson,
+        "mse": pooled.mse,
+        "rmse": pooled.rmse,
+        "coverage": pooled.coverage,
+        "frames_compared": pooled.frames_compared,
+        "markers_compared": pooled.markers_compared,
+        "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
+    }
+    sql = _SUCCEED
+    if along_with is not None:
+        before, its_params = along_with
+        sql = f"WITH along_with AS ({before}) {_SUCCEED}"
+        params |= its_params
+    row = _driver(session).execute(sql, params, prepare=True).fetchone()
+    # No row: the comparison was deleted meanwhile (its results with it).
+    return Finished(listened=bool(row is not None and row[0]))
+
+
+_FAIL: Final = f"""
+UPDATE comparisons AS c
+SET status = '{ComparisonStatus.FAILED}', finished_at = %(now)s,
+    error_code = %(code)s, error_message = %(message)s
+-- A concurrent delivery of the same task may have recorded a success.
+WHERE c.id = %(comparison_id)s AND c.status <> '{ComparisonStatus.SUCCEEDED}'
+RETURNING {_LISTENED_SQL}
+"""
 
 
 def fail(session: Session, comparison_id: uuid.UUID, *, code: str, message: str) -> Finished | None:
     """-> failed with ``code``; None if it had succeeded (a success is never undone)."""
-    listened = session.scalar(
-        update(_COMPARISONS)
-        # A concurrent delivery of the same task may have recorded a success.
-        .where(_C.id == comparison_id, _C.status != ComparisonStatus.SUCCEEDED)
-        .values(
-            status=ComparisonStatus.FAILED,
-            finished_at=utcnow(),
-            error_code=code,
-            error_message=message,
-        )
-        .returning(_LISTENED[ComparisonStatus.FAILED])
-    )
-    return None if listened is None else Finished(listened=bool(listened))
+    params = {
+        "comparison_id": comparison_id,
+        "now": utcnow(),
+        "code": code,
+        "message": message,
+        "event": f"comparison.{ComparisonStatus.FAILED}",
+    }
+    row = _driver(session).execute(_FAIL, params, prepare=True).fetchone()
+    return None if row is None else Finished(listened=bool(row[0]))
 
 
 def fail_queued(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import uuid
 from datetime import UTC, datetime
-from typing import Any, Final
+from typing import Any, ClassVar, Final
 
 from sqlalchemy import (
     JSON,
@@ -18,13 +18,14 @@ from sqlalchemy import (
     CheckConstraint,
     ForeignKey,
     Index,
+    MetaData,
     Text,
     UniqueConstraint,
     func,
     text,
 )
 from sqlalchemy.dialects.postgresql import ARRAY
-from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 from services.comparison_lifecycle.status import ComparisonStatus
 from services.db.base import Base
@@ -166,14 +167,24 @@ class ComparisonResultRow(Base):
     computed_at: Mapped[datetime] = mapped_column(default=utcnow, server_default=func.now())
 
 
-class ComparisonMarkerRow(Base):
-    """One matched marker of a result, in the reference's order (``position``)."""
+class _View(DeclarativeBase):
+    """Views: read like tables, but kept out of ``Base.metadata`` (what the migrations
+    build as tables, and compare the schema against)."""
+
+    metadata = MetaData()
+    type_annotation_map: ClassVar[dict[Any, Any]] = Base.type_annotation_map
+
+
+class ComparisonMarkerRow(_View):
+    """One matched marker of a result, in the reference's order (``position``).
+
+    A view (migration 0008): the result's own ``per_marker`` entries, expanded
+    when read, so it is never out of step with the result and costs a run nothing.
+    """
 
     __tablename__ = "comparison_markers"
 
-    result_id: Mapped[uuid.UUID] = mapped_column(
-        ForeignKey("comparison_results.id", ondelete="CASCADE"), primary_key=True
-    )
+    result_id: Mapped[uuid.UUID] = mapped_column(primary_key=True)
     position: Mapped[int] = mapped_column(primary_key=True)
     label: Mapped[str]
     pearson: Mapped[float | None]
@@ -181,7 +192,7 @@ class ComparisonMarkerRow(Base):
     rmse: Mapped[float | None]
     frames: Mapped[int]
     # The marker's per_axis as its result holds it: schema 2 {"pearson": [x, y, z], ...};
-    # rows of schema-1 results {"x": {"pearson": r, "mse": mse}, ...}.
+    # schema 1 {"x": {"pearson": r, "mse": mse}, ...}.
     per_axis: Mapped[dict[str, Any]]
 
 

@@ -19,7 +19,8 @@ from services.db.models import DEFAULT_TENANT_ID
 from services.db.session import make_engine
 from tests.conftest import REPO
 
-CORE_TABLES = {"tenants", "recordings", "comparisons", "comparison_results", "comparison_markers"}
+CORE_TABLES = {"tenants", "recordings", "comparisons", "comparison_results"}
+VIEWS = {"comparison_markers"}
 # Every table of every feature's models (services.db.models imports them all).
 TABLES = set(Base.metadata.tables)
 
@@ -42,12 +43,17 @@ def _tables(engine: Engine) -> set[str]:
     return set(inspect(engine).get_table_names()) - {"alembic_version"}
 
 
+def _views(engine: Engine) -> set[str]:
+    return set(inspect(engine).get_view_names())
+
+
 def test_upgrade_builds_every_table_and_the_default_tenant(empty_database: str) -> None:
     assert CORE_TABLES | {"api_keys"} <= TABLES
     upgrade(empty_database)
     engine = make_engine(empty_database)
     try:
         assert _tables(engine) == TABLES
+        assert _views(engine) == VIEWS
         with engine.connect() as connection:
             tenants = connection.execute(text("SELECT id, name FROM tenants")).all()
         assert tenants == [(DEFAULT_TENANT_ID, "default")]
@@ -73,7 +79,7 @@ def test_downgrade_to_base_leaves_no_table_and_upgrade_works_again(empty_databas
     downgrade(empty_database, "base")
     engine = make_engine(empty_database)
     try:
-        assert _tables(engine) == set()
+        assert _tables(engine) == set() and _views(engine) == set()
         upgrade(empty_database)
         assert _tables(engine) == TABLES
     finally:
