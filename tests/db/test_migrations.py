@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -98,5 +99,59 @@ def test_the_alembic_command_line_takes_the_url_from_x(empty_database: str) -> N
     engine = make_engine(empty_database)
     try:
         assert _tables(engine) == TABLES
+    finally:
+        engine.dispose()
+
+
+# Two markers as a schema-2 result holds them (per_axis: [x, y, z] per indicator).
+_PER_MARKER = [
+    {"label": "LASI", "frames": 600, "pearson": 0.25, "mse": 4.5, "rmse": 2.121320343559642,
+     "per_axis": {"pearson": [0.5, None, 1.0]}},
+    {"label": "RASI", "frames": 598, "pearson": None, "mse": 0.0, "rmse": 0.0,
+     "per_axis": {"pearson": [None, None, None]}},
+]  # fmt: skip
+
+
+def _marker_rows(engine: Engine) -> list[tuple[object, ...]]:
+    with engine.connect() as connection:
+        return [
+            tuple(row)
+            for row in connection.execute(
+                text(
+                    "SELECT position, label, pearson, mse, rmse, frames, per_axis "
+                    "FROM comparison_markers ORDER BY result_id, position"
+                )
+            )
+        ]
+
+
+def test_comparison_markers_expand_each_result_and_a_downgrade_keeps_them_as_rows(
+    empty_database: str,
+) -> None:
+    upgrade(empty_database)
+    engine = make_engine(empty_database)
+    try:
+        with engine.begin() as connection:
+            # The result alone: its comparison and recordings do not matter to the view.
+            connection.execute(text("SET LOCAL session_replication_role = replica"))
+            connection.execute(
+                text(
+                    "INSERT INTO comparison_results (id, comparison_id, algorithm_version, "
+                    "result, coverage, frames_compared, markers_compared, ezc3d_version, "
+                    "numpy_version, duration_ms) VALUES (gen_random_uuid(), gen_random_uuid(), "
+                    "'c3dsim-3', CAST(:result AS json), 1, 600, 2, 'e', 'n', 1)"
+                ),
+                {"result": json.dumps({"schema_version": 2, "per_marker": _PER_MARKER})},
+            )
+        expected = [
+            (i, m["label"], m["pearson"], m["mse"], m["rmse"], m["frames"], m["per_axis"])
+            for i, m in enumerate(_PER_MARKER)
+        ]
+        assert _marker_rows(engine) == expected
+        downgrade(empty_database, "0007_result_json_text")
+        assert "comparison_markers" in _tables(engine) and _views(engine) == set()
+        assert _marker_rows(engine) == expected
+        upgrade(empty_database)
+        assert _views(engine) == VIEWS and _marker_rows(engine) == expected
     finally:
         engine.dispose()
