@@ -112,6 +112,21 @@ _PER_MARKER = [
 ]  # fmt: skip
 
 
+def _insert_result(engine: Engine, result: dict[str, object]) -> None:
+    with engine.begin() as connection:
+        # The result alone: its comparison and recordings do not matter here.
+        connection.execute(text("SET LOCAL session_replication_role = replica"))
+        connection.execute(
+            text(
+                "INSERT INTO comparison_results (id, comparison_id, algorithm_version, "
+                "result, coverage, frames_compared, markers_compared, ezc3d_version, "
+                "numpy_version, duration_ms) VALUES (gen_random_uuid(), gen_random_uuid(), "
+                "'c3dsim-3', CAST(:result AS json), 1, 600, 2, 'e', 'n', 1)"
+            ),
+            {"result": json.dumps(result)},
+        )
+
+
 def _marker_rows(engine: Engine) -> list[tuple[object, ...]]:
     with engine.connect() as connection:
         return [
@@ -131,18 +146,7 @@ def test_comparison_markers_expand_each_result_and_a_downgrade_keeps_them_as_row
     upgrade(empty_database)
     engine = make_engine(empty_database)
     try:
-        with engine.begin() as connection:
-            # The result alone: its comparison and recordings do not matter to the view.
-            connection.execute(text("SET LOCAL session_replication_role = replica"))
-            connection.execute(
-                text(
-                    "INSERT INTO comparison_results (id, comparison_id, algorithm_version, "
-                    "result, coverage, frames_compared, markers_compared, ezc3d_version, "
-                    "numpy_version, duration_ms) VALUES (gen_random_uuid(), gen_random_uuid(), "
-                    "'c3dsim-3', CAST(:result AS json), 1, 600, 2, 'e', 'n', 1)"
-                ),
-                {"result": json.dumps({"schema_version": 2, "per_marker": _PER_MARKER})},
-            )
+        _insert_result(engine, {"schema_version": 2, "per_marker": _PER_MARKER})
         expected = [
             (i, m["label"], m["pearson"], m["mse"], m["rmse"], m["frames"], m["per_axis"])
             for i, m in enumerate(_PER_MARKER)
@@ -153,5 +157,23 @@ def test_comparison_markers_expand_each_result_and_a_downgrade_keeps_them_as_row
         assert _marker_rows(engine) == expected
         upgrade(empty_database)
         assert _views(engine) == VIEWS and _marker_rows(engine) == expected
+    finally:
+        engine.dispose()
+
+
+def test_a_result_is_stored_uncompressed(empty_database: str) -> None:
+    upgrade(empty_database)
+    engine = make_engine(empty_database)
+    try:
+        # 50 markers' worth, past TOAST's threshold and very compressible.
+        _insert_result(engine, {"schema_version": 2, "per_marker": _PER_MARKER * 25})
+        with engine.connect() as connection:
+            method, stored, length = connection.execute(
+                text(
+                    "SELECT pg_column_compression(result), pg_column_size(result), "
+                    "octet_length(result::text) FROM comparison_results"
+                )
+            ).one()
+        assert method is None and stored >= length > 2000
     finally:
         engine.dispose()
