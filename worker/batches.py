@@ -77,6 +77,7 @@ def _run(item_id: str) -> str:
                 reader=_reader,
                 item_id=parsed,
                 public_url=settings.public_url,
+                running_stale_after_s=settings.task_time_limit_s,
             )
         except BatchItemNotFound:
             log.error("task message for a batch item that does not exist")

@@ -55,10 +55,14 @@ def run_batch_item(
     public_url: str | None = None,
     single_statements: Callable[[], Session] | None = None,
     recordings: RecordingCache | None = None,
+    running_stale_after_s: float = 0.0,
 ) -> ItemOutcome:
     """Run one item (idempotent: an ended item is returned as it is).
 
-    ``single_statements`` and ``recordings`` go to ``run_comparison``.
+    ``single_statements``, ``recordings`` and ``running_stale_after_s`` go to
+    ``run_comparison``: the worker passes its task time limit, so a duplicate
+    message (a redelivery while the first run is alive) leaves a running
+    comparison to the run that has it.
 
     ``reader`` gives the sandbox that parses for a reparse item (made on first
     use: most workers never parse). Exceptions other than a C3D reader's
@@ -86,6 +90,7 @@ def run_batch_item(
             public_url=public_url,
             single_statements=single_statements,
             recordings=recordings,
+            running_stale_after_s=running_stale_after_s,
         ).deliveries
     except Exception:
         # run_comparison recorded `failed` before raising an internal error:
