@@ -404,18 +404,25 @@ def indicators_from_sums(
     ok = [np.isfinite(col) for col in columns]
     lists = [_none_where(col, good) for col, good in zip(columns, ok, strict=True)]
     levels = [Level(*row) for row in zip(*lists, strict=True)]
-    explain = _Explainer(
-        values=values,
-        ref_sq=ref_sq,
-        cand_sq=cand_sq,
-        rom=rom,
-        counts=c.counts,
-        cmc_total=c.cmc_total.ravel(),
-        ok=ok,
-        m=m,
-    )
-    broken = ~np.logical_and.reduce(ok)
+    bad = ~np.stack(ok)  # (len(_KEYS), 4m + 4)
+    broken = bad.any(axis=0)
     marker_broken = (broken[: 3 * m].reshape(m, 3).any(axis=1) | broken[3 * m : 4 * m]).tolist()
+    # Built only when something is undefined: a comparison of moving markers has no reason
+    # to explain, and a reason is looked up per undefined entry, not per indicator.
+    explain = (
+        _Explainer.of(
+            values=values,
+            ref_sq=ref_sq,
+            cand_sq=cand_sq,
+            rom=rom,
+            counts=c.counts,
+            cmc_total=c.cmc_total.ravel(),
+            bad=bad,
+            m=m,
+        )
+        if broken.any()
+        else None
+    )
     samples_of = c.counts.tolist()
     per_marker = tuple(
         MarkerWaveform(
@@ -423,12 +430,12 @@ def indicators_from_sums(
             samples=samples_of[j],
             indicators=levels[3 * m + j],
             per_axis=(levels[3 * j], levels[3 * j + 1], levels[3 * j + 2]),
-            undefined=explain.marker(j) if marker_broken[j] else _DEFINED,
+            undefined=explain.marker(j) if explain is not None and marker_broken[j] else _DEFINED,
         )
         for j, label in enumerate(labels)
     )
     mirror = _mirror(c, w, levels[4 * m + 3].pearson)
-    undefined = explain.pooled() if broken[4 * m :].any() else {}
+    undefined = explain.pooled() if explain is not None and broken[4 * m :].any() else {}
     if mirror.pearson is None and "pooled.pearson" in undefined:
         reason = undefined["pooled.pearson"]
         undefined["mirror.pearson"] = reason
@@ -562,16 +569,50 @@ def _still(ref_flat: bool, cand_flat: bool) -> Reason:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class _Explainer:
-    """The reason for each undefined entry of the flat vectors (see the layout above)."""
+    """The reason for each undefined entry of the flat vectors (see the layout above).
 
-    values: np.ndarray  # (weighted) values summed per level
-    ref_sq: np.ndarray  # Σ_w C_xx per level
-    cand_sq: np.ndarray
-    rom: np.ndarray  # mean ROM per level
-    counts: np.ndarray  # (M,) n_m
-    cmc_total: np.ndarray  # (3M,) the CMC's total variance per channel
-    ok: list[np.ndarray]  # one flat mask per indicator of _KEYS
+    The per-level figures are Python lists and the undefined keys are listed per
+    column once (``of``): a reason is asked for each undefined entry only, and
+    indexing a list costs a fraction of indexing an array element by element.
+    """
+
+    values: list[float]  # (weighted) values summed per level
+    ref_sq: list[float]  # Σ_w C_xx per level
+    cand_sq: list[float]
+    rom: list[float]  # mean ROM per level
+    counts: list[int]  # (M,) n_m
+    cmc_total: list[float]  # (3M,) the CMC's total variance per channel
+    undefined_keys: dict[int, list[str]]  # column -> the keys of _KEYS undefined there, in order
     m: int
+
+    @classmethod
+    def of(
+        cls,
+        *,
+        values: np.ndarray,
+        ref_sq: np.ndarray,
+        cand_sq: np.ndarray,
+        rom: np.ndarray,
+        counts: np.ndarray,
+        cmc_total: np.ndarray,
+        bad: np.ndarray,
+        m: int,
+    ) -> _Explainer:
+        """From the flat vectors and ``bad``, ``(len(_KEYS), 4m + 4)``: True where undefined."""
+        columns, rows = np.nonzero(bad.T)  # column-major: each column's keys in _KEYS order
+        undefined_keys: dict[int, list[str]] = {}
+        for column, row in zip(columns.tolist(), rows.tolist(), strict=True):
+            undefined_keys.setdefault(column, []).append(_KEYS[row])
+        return cls(
+            values=values.tolist(),
+            ref_sq=ref_sq.tolist(),
+            cand_sq=cand_sq.tolist(),
+            rom=rom.tolist(),
+            counts=counts.tolist(),
+            cmc_total=cmc_total.tolist(),
+            undefined_keys=undefined_keys,
+            m=m,
+        )
 
     def marker(self, j: int) -> dict[str, Reason]:
         found = self._entry(3 * self.m + j, "", self._marker_reason(j))
@@ -587,11 +628,8 @@ class _Explainer:
         return found
 
     def _entry(self, i: int, prefix: str, reason: Callable[[str], Reason]) -> dict[str, Reason]:
-        return {
-            prefix + key: reason(key)
-            for key, good in zip(_KEYS, self.ok, strict=True)
-            if not good[i]
-        }
+        keys = self.undefined_keys.get(i)
+        return {prefix + key: reason(key) for key in keys} if keys else {}
 
     def _channel_reason(self, j: int, a: int) -> Callable[[str], Reason]:
         i = 3 * j + a
