@@ -85,7 +85,7 @@ from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
 from services.results.curves import STROKE_COLUMNS, Curves
 from services.results.model import ComparisonResult, RecordingFacts
-from services.results.rounding import significant, significant_one
+from services.results.rounding import significant, significant_one, significant_within
 
 # paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
 # result schema 1. c3dsim-3: one kernel for every indicator, result schema 2
@@ -344,13 +344,7 @@ def _rowing_section(reference: RowingMetrics, candidate: RowingMetrics) -> dict[
 
 def _rounded(value: Any) -> Any:
     """Floats of a JSON-ready structure to the result's 12 digits, NaN as None."""
-    if isinstance(value, dict):
-        return {key: _rounded(item) for key, item in value.items()}
-    if isinstance(value, list):
-        return [_rounded(item) for item in value]
-    if isinstance(value, float):
-        return significant_one(value)
-    return value
+    return significant_within(value)
 
 
 def _pairing_section(mapping: MarkerMapping) -> dict[str, Any]:

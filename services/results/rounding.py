@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from typing import Final
+from collections.abc import Iterator
+from typing import Any, Final
 
 import numpy as np
 
@@ -51,3 +52,39 @@ def significant_one(value: float | None) -> float | None:
     if value is None or not math.isfinite(value):
         return None
     return significant(np.array([value]))[0]
+
+
+def significant_within(value: Any) -> Any:
+    """A JSON-ready structure (dicts, lists) with each float as ``significant`` rounds it.
+
+    One vectorised call for every float of the structure, not one per float: the
+    per-call overhead of ``significant`` is most of its cost on a single number
+    (a decomposition of 50 markers holds hundreds). Rounding is elementwise, so
+    the numbers are those of ``significant_one`` on each. Other values (ints,
+    bools, strings, None, tuples) are kept as they are; dicts and lists are copies.
+    """
+    floats: list[float] = []
+    _collect_floats(value, floats)
+    rounded = iter(significant(np.array(floats, dtype=np.float64)) if floats else ())
+    return _with_floats(value, rounded)
+
+
+def _collect_floats(value: Any, into: list[float]) -> None:
+    if isinstance(value, dict):
+        for item in value.values():
+            _collect_floats(item, into)
+    elif isinstance(value, list):
+        for item in value:
+            _collect_floats(item, into)
+    elif isinstance(value, float):
+        into.append(value)
+
+
+def _with_floats(value: Any, rounded: Iterator[float | None]) -> Any:
+    if isinstance(value, dict):
+        return {key: _with_floats(item, rounded) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_with_floats(item, rounded) for item in value]
+    if isinstance(value, float):
+        return next(rounded)
+    return value
