@@ -37,6 +37,7 @@ a subject prefix: ``CentreOfMass``, ``CenterOfMass``, ``CentreOfGravity``,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import re
 from collections.abc import Sequence
@@ -133,17 +134,28 @@ def find_model_points(positions_mm: np.ndarray, labels: Sequence[str]) -> tuple[
             f"positions must be (frames, {len(labels)}, 3) for {len(labels)} labels, "
             f"not {positions.shape}"
         )
+    frames, centres = _named(tuple(labels))
     found: list[ModelPoint] = []
-    for stem, columns in frame_candidates(labels).items():
+    for stem, columns in frames:
         if looks_like_a_frame(positions[:, list(columns)]):
             found.extend(ModelPoint(labels[c], c, "segment_frame", stem) for c in columns)
     taken = {p.column for p in found}
     found.extend(
-        ModelPoint(label, c, "centre_of_mass", label)
-        for c, label in enumerate(labels)
-        if c not in taken and is_centre_of_mass(label)
+        ModelPoint(labels[c], c, "centre_of_mass", labels[c]) for c in centres if c not in taken
     )
     return tuple(sorted(found, key=lambda p: p.column))
+
+
+# A service compares the same few marker sets over and over: what the names alone
+# say is worked out once per label tuple (two regular expressions per label otherwise).
+@functools.lru_cache(maxsize=256)
+def _named(
+    labels: tuple[str, ...],
+) -> tuple[tuple[tuple[str, tuple[int, int, int, int]], ...], tuple[int, ...]]:
+    """The frame candidates by name (stem, columns) and the centre-of-mass columns."""
+    frames = tuple(frame_candidates(labels).items())
+    centres = tuple(c for c, label in enumerate(labels) if is_centre_of_mass(label))
+    return frames, centres
 
 
 def without_model_points(recording: Recording) -> tuple[Recording, tuple[ModelPoint, ...]]:
