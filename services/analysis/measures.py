@@ -94,7 +94,7 @@ out (``describe``). No float is ever NaN or infinite.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, NamedTuple
@@ -128,6 +128,7 @@ _KEYS = (
 )
 _MEANS = frozenset(_KEYS[5:])  # the indicators averaged over channels, not pooled from sums
 _DEFINED: Mapping[str, Reason] = MappingProxyType({})
+_AXIS_PREFIXES = tuple(f"per_axis.{name}." for name in AXES)
 
 
 class Level(NamedTuple):
@@ -615,76 +616,70 @@ class _Explainer:
         )
 
     def marker(self, j: int) -> dict[str, Reason]:
-        found = self._entry(3 * self.m + j, "", self._marker_reason(j))
-        for a, name in enumerate(AXES):
-            found |= self._entry(3 * j + a, f"per_axis.{name}.", self._channel_reason(j, a))
+        # Called for each marker with an undefined entry (every marker of two uncorrelated
+        # recordings: their CMC is complex): plain loops, no closure or dict merge per level.
+        found: dict[str, Reason] = {}
+        for key in self.undefined_keys.get(3 * self.m + j, ()):
+            found[key] = self._marker_reason(j, key)
+        for a, prefix in enumerate(_AXIS_PREFIXES):
+            for key in self.undefined_keys.get(3 * j + a, ()):
+                found[prefix + key] = self._channel_reason(j, a, key)
         return found
 
     def pooled(self) -> dict[str, Reason]:
         p = 4 * self.m
-        found = self._entry(p + 3, "pooled.", self._level_reason(p + 3))
-        for a, name in enumerate(AXES):
-            found |= self._entry(p + a, f"per_axis.{name}.", self._level_reason(p + a))
+        found = {"pooled." + key: self._level_reason(p + 3, key) for key in self._keys(p + 3)}
+        for a, prefix in enumerate(_AXIS_PREFIXES):
+            for key in self._keys(p + a):
+                found[prefix + key] = self._level_reason(p + a, key)
         return found
 
-    def _entry(self, i: int, prefix: str, reason: Callable[[str], Reason]) -> dict[str, Reason]:
-        keys = self.undefined_keys.get(i)
-        return {prefix + key: reason(key) for key in keys} if keys else {}
+    def _keys(self, i: int) -> list[str]:
+        return self.undefined_keys.get(i, [])
 
-    def _channel_reason(self, j: int, a: int) -> Callable[[str], Reason]:
+    def _channel_reason(self, j: int, a: int, key: str) -> Reason:
+        if self.counts[j] == 0:
+            return Reason.NO_SAMPLES
         i = 3 * j + a
+        ref_flat, cand_flat = self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0
+        if key == "pearson":
+            return Reason.ONE_SAMPLE if self.counts[j] == 1 else _still(ref_flat, cand_flat)
+        if key == "rmse_pct_rom" and self.rom[i] == 0.0:
+            return Reason.NO_RANGE
+        if key == "cmc":
+            if not self.cmc_total[i] > 0.0:
+                return Reason.NO_CYCLE_VARIANCE
+            return Reason.COMPLEX
+        if key in ("linear_fit.a1", "linear_fit.a0") or (key == "linear_fit.r2" and ref_flat):
+            return Reason.REFERENCE_STILL
+        if key == "linear_fit.r2" and cand_flat:
+            return Reason.CANDIDATE_STILL
+        return Reason.OVERFLOW
 
-        def reason(key: str) -> Reason:
-            if self.counts[j] == 0:
-                return Reason.NO_SAMPLES
-            ref_flat, cand_flat = self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0
-            if key == "pearson":
-                return Reason.ONE_SAMPLE if self.counts[j] == 1 else _still(ref_flat, cand_flat)
-            if key == "rmse_pct_rom" and self.rom[i] == 0.0:
-                return Reason.NO_RANGE
-            if key == "cmc":
-                if not self.cmc_total[i] > 0.0:
-                    return Reason.NO_CYCLE_VARIANCE
-                return Reason.COMPLEX
-            if key in ("linear_fit.a1", "linear_fit.a0") or (key == "linear_fit.r2" and ref_flat):
-                return Reason.REFERENCE_STILL
-            if key == "linear_fit.r2" and cand_flat:
-                return Reason.CANDIDATE_STILL
-            return Reason.OVERFLOW
-
-        return reason
-
-    def _marker_reason(self, j: int) -> Callable[[str], Reason]:
+    def _marker_reason(self, j: int, key: str) -> Reason:
+        if self.counts[j] == 0:
+            return Reason.NO_SAMPLES
+        if key in _MEANS:
+            return Reason.NONE_DEFINED
         i = 3 * self.m + j
+        if key == "pearson":
+            if self.counts[j] == 1:
+                return Reason.ONE_SAMPLE
+            return _still(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0)
+        if key == "rmse_pct_rom" and self.rom[i] == 0.0:
+            return Reason.NO_RANGE
+        return Reason.OVERFLOW
 
-        def reason(key: str) -> Reason:
-            if self.counts[j] == 0:
-                return Reason.NO_SAMPLES
-            if key in _MEANS:
-                return Reason.NONE_DEFINED
-            if key == "pearson":
-                if self.counts[j] == 1:
-                    return Reason.ONE_SAMPLE
-                return _still(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0)
-            if key == "rmse_pct_rom" and self.rom[i] == 0.0:
-                return Reason.NO_RANGE
-            return Reason.OVERFLOW
-
-        return reason
-
-    def _level_reason(self, i: int) -> Callable[[str], Reason]:
-        def reason(key: str) -> Reason:
-            if self.values[i] == 0:
-                return Reason.NO_SAMPLES
-            if key in _MEANS:
-                return Reason.NONE_DEFINED
-            if key == "pearson":
-                return _still(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0)
-            if key == "rmse_pct_rom" and self.rom[i] == 0.0:
-                return Reason.NO_RANGE
-            return Reason.OVERFLOW
-
-        return reason
+    def _level_reason(self, i: int, key: str) -> Reason:
+        if self.values[i] == 0:
+            return Reason.NO_SAMPLES
+        if key in _MEANS:
+            return Reason.NONE_DEFINED
+        if key == "pearson":
+            return _still(self.ref_sq[i] == 0.0, self.cand_sq[i] == 0.0)
+        if key == "rmse_pct_rom" and self.rom[i] == 0.0:
+            return Reason.NO_RANGE
+        return Reason.OVERFLOW
 
 
 # --- the prose of each reason, where it sits ---------------------------------------------------
