@@ -13,11 +13,13 @@ import numpy as np
 
 from services.analysis.measures import WaveformIndicators
 from services.c3d.recording import Recording
-from services.results.model import AXES
+from services.results.model import AXES, Reason
 from services.results.rounding import significant
 
 # Rows of WaveformIndicators.table, in Level's order.
 _PEARSON, _MSE, _RMSE, _MAE, _PCT, _CMC, _A1, _A0, _R2 = range(9)
+_AXIS_RMSE = frozenset(f"per_axis.{name}.rmse" for name in AXES)
+_CODES = {reason: reason.value for reason in Reason}
 
 
 def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
@@ -38,28 +40,49 @@ def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
             "linear_fit": {"a1": rows[_A1][i], "a0": rows[_A0][i], "r2": rows[_R2][i]},
         }
 
+    # One marker's per-axis values are three consecutive entries of each row: sliced once
+    # per row here, then picked by marker (50 markers: this loop is the assembly's cost).
+    pearson, mse, rmse, mae, pct, cmc, a1, a0, r2 = rows
+    per_axis_rows = [
+        [row[c : c + 3] for c in range(0, 3 * m, 3)]
+        for row in (pearson, mse, mae, pct, cmc, a1, a0, r2)
+    ]
     per_marker = []
-    for j, marker in enumerate(found.per_marker):
-        entry = level(3 * m + j)
-        c = slice(3 * j, 3 * j + 3)
-        entry["label"] = marker.label
-        entry["frames"] = marker.samples
-        entry["per_axis"] = {
-            "pearson": rows[_PEARSON][c],
-            "mse": rows[_MSE][c],
-            "mae": rows[_MAE][c],
-            "rmse_pct_rom": rows[_PCT][c],
-            "cmc": rows[_CMC][c],
-            "linear_fit": {"a1": rows[_A1][c], "a0": rows[_A0][c], "r2": rows[_R2][c]},
-        }
+    for j, (marker, ax_r, ax_mse, ax_mae, ax_pct, ax_cmc, ax_a1, ax_a0, ax_r2) in enumerate(
+        zip(found.per_marker, *per_axis_rows, strict=True)
+    ):
+        i = 3 * m + j
         # A marker's per-axis RMSE is sqrt(mse), not stored: nor is its reason. Codes
         # as text: pydantic validates an enum's value several times faster than the member.
-        entry["undefined"] = {
-            path: reason.value
-            for path, reason in marker.undefined.items()
-            if not (path.startswith("per_axis.") and path.endswith(".rmse"))
-        }
-        per_marker.append(entry)
+        undefined = marker.undefined
+        per_marker.append(
+            {
+                "pearson": pearson[i],
+                "mse": mse[i],
+                "rmse": rmse[i],
+                "mae": mae[i],
+                "rmse_pct_rom": pct[i],
+                "cmc": cmc[i],
+                "linear_fit": {"a1": a1[i], "a0": a0[i], "r2": r2[i]},
+                "label": marker.label,
+                "frames": marker.samples,
+                "per_axis": {
+                    "pearson": ax_r,
+                    "mse": ax_mse,
+                    "mae": ax_mae,
+                    "rmse_pct_rom": ax_pct,
+                    "cmc": ax_cmc,
+                    "linear_fit": {"a1": ax_a1, "a0": ax_a0, "r2": ax_r2},
+                },
+                "undefined": {
+                    path: _CODES[reason]
+                    for path, reason in undefined.items()
+                    if path not in _AXIS_RMSE
+                }
+                if undefined
+                else {},
+            }
+        )
     pooled = level(4 * m + 3)
     pooled["cmc_undefined_channels"] = found.cmc_undefined_channels
     mirror = found.mirror
@@ -70,7 +93,7 @@ def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
         "per_marker": per_marker,
         # The pooled level's own paths lose their prefix: "cmc", "per_axis.x.cmc", "mirror...".
         "undefined": {
-            path.removeprefix("pooled."): reason.value for path, reason in found.undefined.items()
+            path.removeprefix("pooled."): _CODES[reason] for path, reason in found.undefined.items()
         },
         "mirror": {
             "pearson": reflected[0],
