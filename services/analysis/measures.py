@@ -402,11 +402,17 @@ def indicators_from_sums(
         _averaged(a0_ch, w, np.isfinite(a0_ch)),
         _averaged(r2_ch, w, np.isfinite(r2_ch)),
     )
-    ok = [np.isfinite(col) for col in columns]
-    lists = [_none_where(col, good) for col, good in zip(columns, ok, strict=True)]
-    levels = [Level(*row) for row in zip(*lists, strict=True)]
-    bad = ~np.stack(ok)  # (len(_KEYS), 4m + 4)
+    table = np.stack(columns)  # (len(_KEYS), 4m + 4)
+    bad = ~np.isfinite(table)
+    # Each level's row of Python numbers, None where undefined: one conversion and one
+    # search for the undefined entries for the whole table, not one per indicator.
+    by_level: list[list[float | None]] = table.T.tolist()
     broken = bad.any(axis=0)
+    if broken.any():
+        levels_bad, keys_bad = np.nonzero(bad.T)
+        for i, k in zip(levels_bad.tolist(), keys_bad.tolist(), strict=True):
+            by_level[i][k] = None
+    levels = [Level(*row) for row in by_level]
     marker_broken = (broken[: 3 * m].reshape(m, 3).any(axis=1) | broken[3 * m : 4 * m]).tolist()
     # Built only when something is undefined: a comparison of moving markers has no reason
     # to explain, and a reason is looked up per undefined entry, not per indicator.
@@ -449,7 +455,7 @@ def indicators_from_sums(
         samples=int(c.counts.sum()),
         cmc_undefined_channels=int(((w > 0)[:, None] & ~np.isfinite(cmc_ch)).sum()),
         undefined=MappingProxyType(undefined) if undefined else _DEFINED,
-        table=np.stack(columns),
+        table=table,
     )
 
 
