@@ -95,6 +95,9 @@ from services.results.rounding import significant, significant_one, significant_
 # c3dsim-5: where and how the two differ (spm, difference) and the progression
 # flag in every result; no number of c3dsim-4 changes.
 ALGORITHM_VERSION: Final = "c3dsim-5"
+# The default options, built once (options are frozen): building them validates and
+# deep-copies every default section, on every comparison otherwise.
+_PAPER_OPTIONS: Final = ComparisonOptionsV2()
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -119,7 +122,7 @@ def is_paper(options: ComparisonOptionsV2, reference: Recording, candidate: Reco
     ``markers.model_points`` is not looked at: model points are set aside (or
     kept) before this question is asked, and the paper compares what is left.
     """
-    paper = ComparisonOptionsV2()
+    paper = _PAPER_OPTIONS
     markers = options.markers.model_copy(update={"model_points": paper.markers.model_points})
     rest_default = (
         options.model_copy(update={"preprocess": paper.preprocess, "markers": markers}) == paper
