@@ -20,6 +20,7 @@ Conventions:
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections import Counter
@@ -283,9 +284,22 @@ def _trace(recording: Recording, column: int, axis: Axis) -> _Trace:
     filled, untrusted = _bridge(xyz @ unit, recording.rate_hz)
     nyquist = recording.rate_hz / 2.0
     # Zero-lag (forward-backward) Butterworth, so minima are not shifted in time.
-    b, a = signal.butter(2, min(CUTOFF_HZ, 0.8 * nyquist) / nyquist)
+    b, a = _smoothing_filter(min(CUTOFF_HZ, 0.8 * nyquist) / nyquist)
     smooth = signal.filtfilt(b, a, filled) if filled.shape[0] > 3 * max(len(a), len(b)) else filled
     return _Trace(smooth_mm=np.asarray(smooth, dtype=np.float64), untrusted=untrusted, axis=unit)
+
+
+# Choosing the marker traces every candidate marker of both recordings (about a hundred
+# traces per comparison), all at one rate: the filter is designed once per cutoff.
+@functools.lru_cache(maxsize=64)
+def _smoothing_filter(cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """The 2nd-order low-pass Butterworth ``(b, a)`` at ``cutoff`` (a fraction of Nyquist)."""
+    from scipy import signal  # on use: scipy.signal costs seconds to import
+
+    b, a = signal.butter(2, cutoff)
+    b.setflags(write=False)  # shared by every caller
+    a.setflags(write=False)
+    return b, a
 
 
 @dataclass(frozen=True, slots=True)
