@@ -377,7 +377,10 @@ def _choose_marker(
             f"{recording.frames} frames, so none could be chosen to find cycles on"
         )
     traces = {c: _trace(recording, c, axis).smooth_mm for c in columns}
-    ranges = {c: float(np.ptp(np.percentile(t, [1.0, 99.0]))) for c, t in traces.items()}
+    # One percentile call over every trace (each row's order statistics and their
+    # interpolation are those of its own call), not one per marker.
+    low, high = np.percentile(np.stack(list(traces.values())), [1.0, 99.0], axis=1)
+    ranges = dict(zip(traces, (high - low).tolist(), strict=True))
     widest = max(ranges.values())
     periodic: dict[int, float] = {}
     for column in columns:
