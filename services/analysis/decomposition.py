@@ -164,9 +164,8 @@ def _shifted(periodic: np.ndarray, shift: float) -> np.ndarray:
     return out
 
 
-def _cycle_marker(label: str, reference: np.ndarray, candidate: np.ndarray) -> MarkerDifference:
-    """Steps 1-4 for one marker's cycles, ``(cycles, points, 3)`` each."""
-    r, c = _nanmean(reference), _nanmean(candidate)
+def _cycle_marker(label: str, r: np.ndarray, c: np.ndarray) -> MarkerDifference:
+    """Steps 1-4 for one marker, from each recording's mean cycle ``(points, 3)``."""
     if not (np.isfinite(r).all() and np.isfinite(c).all()):
         return MarkerDifference(
             label, None, None, None, None, "missing at some point of every cycle of a recording"
@@ -231,8 +230,17 @@ def decompose_cycles(
             f"both need the same number of points per cycle, at least 3 "
             f"(got {ref.shape[1]} and {cand.shape[1]})"
         )
+    # Every marker's mean cycle at once, (points, markers, 3): the mean over the cycles
+    # axis adds the cycles in order whatever the other axes, so each marker's is the one
+    # its own stack would give; a C-ordered copy per marker keeps the layout it had.
+    r_mean, c_mean = _nanmean(ref), _nanmean(cand)
     markers = tuple(
-        _cycle_marker(str(label), ref[:, :, m], cand[:, :, m]) for m, label in enumerate(labels)
+        _cycle_marker(
+            str(label),
+            np.ascontiguousarray(r_mean[:, m]),
+            np.ascontiguousarray(c_mean[:, m]),
+        )
+        for m, label in enumerate(labels)
     )
     return _pooled("pct_cycle", markers)
 
