@@ -296,27 +296,43 @@ def _channels(s: MarkerSums) -> _Channels:
 # [4m, 4m + 3) axis a; 4m + 3 pooled.
 
 
-def _summed(channel: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """A (M, 3) channel sum at every level: itself, over axes, weighted over markers, pooled."""
-    weighted = weights[:, None] * channel
+def _summed(channels: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """(K, M, 3) channel sums at every level, (K, 4M + 4): each itself, over axes, weighted
+    over markers, pooled.
+
+    K channels in one call (a handful of numpy calls instead of a handful per channel):
+    each sum runs over the same elements in the same order as on its own (M, 3) array.
+    """
+    k = channels.shape[0]
+    weighted = weights[None, :, None] * channels
     return np.concatenate(
-        (channel.ravel(), channel.sum(axis=1), weighted.sum(axis=0), [weighted.sum()])
+        (
+            channels.reshape(k, -1),
+            channels.sum(axis=2),
+            weighted.sum(axis=1),
+            weighted.sum(axis=(1, 2))[:, None],
+        ),
+        axis=1,
     )
 
 
-def _averaged(channel: np.ndarray, weights: np.ndarray, include: np.ndarray) -> np.ndarray:
-    """A (M, 3) channel value at every level: mean over the marker's included axes, and the
-    w-weighted mean over the included channels of an axis or of all; NaN where none is."""
-    value = np.where(include, channel, 0.0)
-    weight = weights[:, None] * include
+def _averaged(channels: np.ndarray, weights: np.ndarray, include: np.ndarray) -> np.ndarray:
+    """(K, M, 3) channel values at every level, (K, 4M + 4): mean over the marker's included
+    axes, and the w-weighted mean over the included channels of an axis or of all; NaN where
+    none is. K at once, as ``_summed``."""
+    k = channels.shape[0]
+    value = np.where(include, channels, 0.0)
+    weight = weights[None, :, None] * include
+    weighted = weight * value
     with np.errstate(all="ignore"):
         return np.concatenate(
             (
-                np.where(include, channel, np.nan).ravel(),
-                value.sum(axis=1) / include.sum(axis=1),
-                (weight * value).sum(axis=0) / weight.sum(axis=0),
-                [(weight * value).sum() / weight.sum()],
-            )
+                np.where(include, channels, np.nan).reshape(k, -1),
+                value.sum(axis=2) / include.sum(axis=2),
+                weighted.sum(axis=1) / weight.sum(axis=1),
+                (weighted.sum(axis=(1, 2)) / weight.sum(axis=(1, 2)))[:, None],
+            ),
+            axis=1,
         )
 
 
@@ -373,15 +389,16 @@ def indicators_from_sums(
     w = np.ones(m) if weights is None else np.asarray(weights, dtype=np.float64)
     c = _channels(sums)
     counts3 = np.repeat(c.counts[:, None], 3, axis=1)
-    values = _summed(counts3.astype(np.float64), w)
-    e = _summed(c.sq_diff, w)
-    cross, ref_sq, cand_sq = _summed(c.cross, w), _summed(c.ref_sq, w), _summed(c.cand_sq, w)
+    values, e, cross, ref_sq, cand_sq, abs_diff = _summed(
+        np.stack((counts3.astype(np.float64), c.sq_diff, c.cross, c.ref_sq, c.cand_sq, c.abs_diff)),
+        w,
+    )
     seen = counts3 > 0
-    rom = _averaged(c.rom, w, seen)
+    (rom,) = _averaged(c.rom[None], w, seen[None])
     with np.errstate(all="ignore"):
         mse = np.where(values > 0, e / np.maximum(values, 1e-300), np.nan)
         rmse = np.sqrt(mse)
-        mae = np.where(values > 0, _summed(c.abs_diff, w) / np.maximum(values, 1e-300), np.nan)
+        mae = np.where(values > 0, abs_diff / np.maximum(values, 1e-300), np.nan)
         pct = np.where(rom > 0, 100.0 * rmse / rom, np.nan)
         ratio = c.cmc_between / c.cmc_total
         cmc_ch = np.where(ratio <= 1.0, np.sqrt(1.0 - ratio), np.nan)
@@ -391,18 +408,11 @@ def indicators_from_sums(
     r = pearson(cross, ref_sq, cand_sq)
     r_ch = r[: 3 * m].reshape(m, 3)
     r2_ch = r_ch * r_ch
-    columns = (
-        r,
-        mse,
-        rmse,
-        mae,
-        pct,
-        _averaged(cmc_ch, w, np.isfinite(cmc_ch)),
-        _averaged(a1_ch, w, np.isfinite(a1_ch)),
-        _averaged(a0_ch, w, np.isfinite(a0_ch)),
-        _averaged(r2_ch, w, np.isfinite(r2_ch)),
+    means = np.stack((cmc_ch, a1_ch, a0_ch, r2_ch))
+    # (len(_KEYS), 4m + 4): the indicators of Level, in its order, at every level.
+    table = np.concatenate(
+        (np.stack((r, mse, rmse, mae, pct)), _averaged(means, w, np.isfinite(means)))
     )
-    table = np.stack(columns)  # (len(_KEYS), 4m + 4)
     bad = ~np.isfinite(table)
     # Each level's row of Python numbers, None where undefined: one conversion and one
     # search for the undefined entries for the whole table, not one per indicator.
