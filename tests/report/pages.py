@@ -23,8 +23,15 @@ def render(
     candidate: Recording,
     options: dict[str, Any],
     markers: str | None = None,
+    *,
+    reference_info: RecordingInfo | None = None,
+    candidate_info: RecordingInfo | None = None,
 ) -> tuple[str, Analysis]:
-    """The page of ``analyse_with_curves(reference, candidate, options)`` and that analysis."""
+    """The page of ``analyse_with_curves(reference, candidate, options)`` and that analysis.
+
+    ``reference_info``/``candidate_info``: what the page says of each recording
+    (default: ``reference.c3d`` and ``candidate.c3d``, no subject).
+    """
     analysis = analyse_with_curves(reference, candidate, parse_options(options))
     result = analysis.result
     choice = choose_markers(result.per_marker, markers)
@@ -37,7 +44,7 @@ def render(
         options=options,
         result=result,
         stored_result=result.to_dict(),
-        reference=RecordingInfo(uuid.UUID(int=1), filename="reference.c3d"),
-        candidate=RecordingInfo(uuid.UUID(int=2), filename="candidate.c3d"),
+        reference=reference_info or RecordingInfo(uuid.UUID(int=1), filename="reference.c3d"),
+        candidate=candidate_info or RecordingInfo(uuid.UUID(int=2), filename="candidate.c3d"),
     )
     return render_report(source, choice, traces, None, LINKS, analysis.curves), analysis

@@ -4,30 +4,27 @@ from __future__ import annotations
 
 import dataclasses
 import uuid
-from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 import pytest
 
-from services.analysis.pipeline import analyse, analyse_with_curves
+from services.analysis.pipeline import analyse
 from services.c3d.labels import match_keys
 from services.c3d.recording import Recording
 from services.options import parse_options
-from services.report.data import RecordingInfo, ReportInput
-from services.report.markers import choose_markers
-from services.report.page import Links, options_in_short, render_report
+from services.report.data import RecordingInfo
+from services.report.page import options_in_short
 from services.report.svg import MAX_POINTS
 from services.report.trajectories import aligned_traces
 from tests.report.conftest import HOSTILE
 from tests.report.dom import bars, elements, point_count, polylines
 from tests.report.geometry import charts_in, problems
+from tests.report.pages import LINKS, render
 
 # Model points kept: the treadmill file's 62 points (36 of them Plug-in Gait
 # segment frames) are all compared, as the tests below count them.
 CYCLES = {"cycles": {"mode": "events"}, "markers": {"model_points": "keep"}}
-LINKS = Links(result="/v1/comparisons/c", csv="/v1/comparisons/c/markers.csv", report="/r")
-WHEN = datetime(2026, 12, 13, 23, 0, tzinfo=UTC)
 
 
 def _page(
@@ -37,23 +34,15 @@ def _page(
     markers: str | None = None,
     filename: str = "walk.c3d",
 ) -> tuple[str, dict[str, Any]]:
-    analysed = analyse_with_curves(reference, candidate, parse_options(options))
-    result = analysed.result
-    choice = choose_markers(result.per_marker, markers)
-    traces = aligned_traces(reference, candidate, result, parse_options(options), choice.labels)
-    source = ReportInput(
-        comparison_id=uuid.UUID(int=7),
-        created_at=WHEN,
-        computed_at=WHEN,
-        algorithm_version=result.algorithm_version,
-        options=options,
-        result=result,
-        stored_result=result.to_dict(),
-        reference=RecordingInfo(uuid.UUID(int=1), filename=filename, subject="<i>anna</i>"),
-        candidate=RecordingInfo(uuid.UUID(int=2), filename="other.c3d"),
+    page, analysed = render(
+        reference,
+        candidate,
+        options,
+        markers,
+        reference_info=RecordingInfo(uuid.UUID(int=1), filename=filename, subject="<i>anna</i>"),
+        candidate_info=RecordingInfo(uuid.UUID(int=2), filename="other.c3d"),
     )
-    page = render_report(source, choice, traces, None, LINKS, analysed.curves)
-    return page, result.to_dict()
+    return page, analysed.result.to_dict()
 
 
 @pytest.fixture(scope="module")

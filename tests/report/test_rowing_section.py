@@ -8,31 +8,26 @@ and its curves, as the API renders it, and opened from a file.
 from __future__ import annotations
 
 import uuid
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from services.analysis.pipeline import Analysis, analyse_with_curves
+from services.analysis.pipeline import Analysis
 from services.c3d.recording import Recording
-from services.options import parse_options
-from services.report.data import RecordingInfo, ReportInput
-from services.report.markers import choose_markers
-from services.report.page import Links, render_report
+from services.report.data import RecordingInfo
 from services.report.svg import data_number
-from services.report.trajectories import aligned_traces
 from services.synth import LateArms, synth_rowing
 from tests.report.browser import Chromium, chromium  # noqa: F401 (a fixture)
 from tests.report.dom import Element, elements, point_count
+from tests.report.pages import render
 from tests.report.png import read_png
 
 OPTIONS: dict[str, Any] = {"rowing": {}}
 WIDTH, HEIGHT = 1280, 3200
 LEGS_TEAL = (0x17, 0x81, 0x7A)  # svg circle.peak.legs in services/report/style.py
 ARMS_AMBER = (0xD6, 0x89, 0x10)  # svg circle.peak.arms
-WHEN = datetime(2026, 12, 17, 12, 0, tzinfo=UTC)
 
 
 def _rower(spm: float, seed: int, **kwargs: Any) -> Recording:
@@ -44,24 +39,15 @@ def _rower(spm: float, seed: int, **kwargs: Any) -> Recording:
 def rowed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Analysis]:
     reference = _rower(26.0, seed=3)
     candidate = _rower(32.0, seed=4, drive_fraction=0.4, perturbations=[LateArms(0.3)])
-    analysis = analyse_with_curves(reference, candidate, parse_options(OPTIONS))
-    result = analysis.result
-    choice = choose_markers(result.per_marker, None)
-    traces = aligned_traces(reference, candidate, result, parse_options(OPTIONS), choice.labels)
-    source = ReportInput(
-        comparison_id=uuid.UUID(int=13),
-        created_at=WHEN,
-        computed_at=WHEN,
-        algorithm_version=result.algorithm_version,
-        options=OPTIONS,
-        result=result,
-        stored_result=result.to_dict(),
-        reference=RecordingInfo(uuid.UUID(int=1), filename="erg-26.c3d"),
-        candidate=RecordingInfo(uuid.UUID(int=2), filename="erg-32.c3d"),
+    html, analysis = render(
+        reference,
+        candidate,
+        OPTIONS,
+        reference_info=RecordingInfo(uuid.UUID(int=1), filename="erg-26.c3d"),
+        candidate_info=RecordingInfo(uuid.UUID(int=2), filename="erg-32.c3d"),
     )
-    links = Links(result="/v1/comparisons/c", csv="/v1/comparisons/c/markers.csv", report="/r")
     page = tmp_path_factory.mktemp("rowing-report") / "report.html"
-    page.write_text(render_report(source, choice, traces, None, links, analysis.curves))
+    page.write_text(html)
     return page, analysis
 
 
