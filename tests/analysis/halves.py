@@ -69,3 +69,24 @@ def hann_bump(
         inside = (s >= 0.0) & (s <= 1.0)
         out[frames[inside], column, axis] += peak_mm * 0.5 * (1.0 - np.cos(2.0 * np.pi * s[inside]))
     return out
+
+
+# What must-show 3 of issue 14 puts into the candidate, and takes back out.
+OFFSET_MM = np.array([5.0, -3.0, 10.0])
+
+
+def scaled(positions: np.ndarray, gain: float) -> np.ndarray:
+    """Each coordinate scaled by ``gain`` about its mean over the recording."""
+    mean = np.nanmean(positions, axis=0)
+    out: np.ndarray = mean + gain * (positions - mean)
+    return out
+
+
+def delayed(positions: np.ndarray, frames: float) -> np.ndarray:
+    """The data ``frames`` later (a fraction of a frame by linear interpolation); events kept."""
+    t = np.arange(positions.shape[0], dtype=float)
+    out = np.empty_like(positions)
+    for m in range(positions.shape[1]):
+        for a in range(3):
+            out[:, m, a] = np.interp(t - frames, t, positions[:, m, a])
+    return out

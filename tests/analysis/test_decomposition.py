@@ -10,9 +10,8 @@ from services.analysis.decomposition import (
     decompose_cycles,
     decompose_recordings,
 )
-from tests.analysis.halves import Half, treadmill_halves
+from tests.analysis.halves import OFFSET_MM, Half, delayed, scaled, treadmill_halves
 
-OFFSET_MM = np.array([5.0, -3.0, 10.0])
 GAIN = 1.2
 DELAY_PCT = 5.0
 
@@ -27,23 +26,6 @@ def _decompose(halves: tuple[Half, Half], positions: np.ndarray | None = None) -
     return decompose_cycles(
         reference.stack(), candidate.stack(positions), reference.recording.labels
     )
-
-
-def _scaled(positions: np.ndarray, gain: float) -> np.ndarray:
-    """Each coordinate scaled by ``gain`` about its mean over the recording."""
-    mean = np.nanmean(positions, axis=0)
-    scaled: np.ndarray = mean + gain * (positions - mean)
-    return scaled
-
-
-def _delayed(positions: np.ndarray, frames: float) -> np.ndarray:
-    """The data ``frames`` later (a fraction of a frame by linear interpolation); events kept."""
-    t = np.arange(positions.shape[0], dtype=float)
-    out = np.empty_like(positions)
-    for m in range(positions.shape[1]):
-        for a in range(3):
-            out[:, m, a] = np.interp(t - frames, t, positions[:, m, a])
-    return out
 
 
 def _delay_frames(candidate: Half) -> float:
@@ -77,14 +59,14 @@ def test_an_offset_moves_offset_mm_by_that_offset(
 def test_a_scale_about_the_mean_multiplies_gain(
     halves: tuple[Half, Half], unperturbed: Decomposition
 ) -> None:
-    scaled = _decompose(halves, _scaled(halves[1].recording.positions_mm, GAIN))
-    for before, after in zip(unperturbed.markers, scaled.markers, strict=True):
+    larger = _decompose(halves, scaled(halves[1].recording.positions_mm, GAIN))
+    for before, after in zip(unperturbed.markers, larger.markers, strict=True):
         assert before.gain is not None and after.gain is not None
         for g0, g1 in zip(before.gain, after.gain, strict=True):
             assert g0 is not None and g1 is not None
             assert g1 / g0 == pytest.approx(GAIN, abs=0.02)
-    assert scaled.gain is not None and unperturbed.gain is not None
-    for g0, g1 in zip(unperturbed.gain, scaled.gain, strict=True):
+    assert larger.gain is not None and unperturbed.gain is not None
+    for g0, g1 in zip(unperturbed.gain, larger.gain, strict=True):
         assert g0 is not None and g1 is not None and g1 / g0 == pytest.approx(GAIN, abs=0.02)
 
 
@@ -92,12 +74,12 @@ def test_data_delayed_by_five_percent_of_the_cycle_move_timing_by_five(
     halves: tuple[Half, Half], unperturbed: Decomposition
 ) -> None:
     frames = _delay_frames(halves[1])
-    delayed = _decompose(halves, _delayed(halves[1].recording.positions_mm, frames))
-    for before, after in zip(unperturbed.markers, delayed.markers, strict=True):
+    later = _decompose(halves, delayed(halves[1].recording.positions_mm, frames))
+    for before, after in zip(unperturbed.markers, later.markers, strict=True):
         assert before.timing is not None and after.timing is not None
         assert after.timing - before.timing == pytest.approx(DELAY_PCT, abs=1.0)
-    assert delayed.timing is not None and unperturbed.timing is not None
-    assert delayed.timing - unperturbed.timing == pytest.approx(DELAY_PCT, abs=1.0)
+    assert later.timing is not None and unperturbed.timing is not None
+    assert later.timing - unperturbed.timing == pytest.approx(DELAY_PCT, abs=1.0)
 
 
 def test_with_all_three_removed_the_shape_residual_is_what_it_was(
@@ -105,7 +87,7 @@ def test_with_all_three_removed_the_shape_residual_is_what_it_was(
 ) -> None:
     positions = halves[1].recording.positions_mm
     frames = _delay_frames(halves[1])
-    everything = _decompose(halves, _delayed(_scaled(positions, GAIN), frames) + OFFSET_MM)
+    everything = _decompose(halves, delayed(scaled(positions, GAIN), frames) + OFFSET_MM)
     assert unperturbed.shape_rmse_mm is not None and everything.shape_rmse_mm is not None
     assert everything.shape_rmse_mm == pytest.approx(unperturbed.shape_rmse_mm, rel=0.10)
     ratios = [

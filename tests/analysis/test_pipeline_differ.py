@@ -29,7 +29,7 @@ from services.indicators.matching import pair_markers
 from services.options import parse_options
 from services.synth import LateArms, synth_rowing
 from services.synth.perturb import parse_perturbation
-from tests.analysis.halves import Half, hann_bump, treadmill_halves
+from tests.analysis.halves import OFFSET_MM, Half, delayed, hann_bump, scaled, treadmill_halves
 from tests.conftest import CORPUS, REPO
 
 TOL = {"rel": 1e-9, "abs": 1e-12}
@@ -169,25 +169,6 @@ def test_a_bump_on_a_trunk_marker_is_a_cluster_where_it_was_put(
     )
 
 
-OFFSET_MM = np.array([5.0, -3.0, 10.0])
-
-
-def _scaled(positions: np.ndarray, gain: float) -> np.ndarray:
-    mean = np.nanmean(positions, axis=0)
-    scaled: np.ndarray = mean + gain * (positions - mean)
-    return scaled
-
-
-def _delayed(positions: np.ndarray, frames: float) -> np.ndarray:
-    """The data ``frames`` later (linear interpolation between frames); events kept."""
-    t = np.arange(positions.shape[0], dtype=float)
-    out = np.empty_like(positions)
-    for m in range(positions.shape[1]):
-        for a in range(3):
-            out[:, m, a] = np.interp(t - frames, t, positions[:, m, a])
-    return out
-
-
 def test_the_results_difference_recovers_an_offset_a_gain_and_a_delay(
     halves: tuple[Half, Half],
 ) -> None:
@@ -205,9 +186,9 @@ def test_the_results_difference_recovers_an_offset_a_gain_and_a_delay(
 
     before = difference(positions)
     offset = difference(positions + OFFSET_MM)
-    gain = difference(_scaled(positions, 1.2))
-    late = difference(_delayed(positions, delay))
-    every = difference(_delayed(_scaled(positions, 1.2), delay) + OFFSET_MM)
+    gain = difference(scaled(positions, 1.2))
+    late = difference(delayed(positions, delay))
+    every = difference(delayed(scaled(positions, 1.2), delay) + OFFSET_MM)
     shapes = []
     for m, entry in enumerate(before["per_marker"]):
         np.testing.assert_allclose(
