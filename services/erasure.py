@@ -27,8 +27,8 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Final, Protocol
 
-from sqlalchemy import Text, cast, delete, or_, select
-from sqlalchemy.orm import Session
+from sqlalchemy import Select, Text, cast, delete, or_, select
+from sqlalchemy.orm import InstrumentedAttribute, Session
 from sqlalchemy.sql import ColumnElement
 
 from services.comparison_lifecycle import transitions
@@ -135,55 +135,40 @@ def _redact_comparisons(session: Session, tenant_id: uuid.UUID, subject: str) ->
     Options are redacted in place rather than dropped: a missing field would
     read back as its default, which is not what was asked for.
     """
-    comparisons = session.scalars(
-        select(ComparisonRow).where(
-            ComparisonRow.tenant_id == tenant_id,
-            or_(
-                _mentions(ComparisonRow.options, subject),
-                _mentions(ComparisonRow.error_message, subject),
-                _mentions(ComparisonRow.callback_url, subject),
-            ),
-        )
+    delivery_of_tenant = WebhookDeliveryRow.tenant_id == tenant_id
+    typed: tuple[tuple[Select[Any], tuple[InstrumentedAttribute[Any], ...]], ...] = (
+        (
+            select(ComparisonRow).where(ComparisonRow.tenant_id == tenant_id),
+            (ComparisonRow.options, ComparisonRow.error_message, ComparisonRow.callback_url),
+        ),
+        (
+            select(ComparisonResultRow)
+            .join(ComparisonRow, ComparisonRow.id == ComparisonResultRow.comparison_id)
+            .where(ComparisonRow.tenant_id == tenant_id),
+            (ComparisonResultRow.result,),
+        ),
+        (
+            select(BatchItemRow)
+            .join(BatchRow, BatchRow.id == BatchItemRow.batch_id)
+            .where(BatchRow.tenant_id == tenant_id),
+            (BatchItemRow.error_message,),
+        ),
+        (
+            select(WebhookDeliveryRow).where(delivery_of_tenant),
+            (WebhookDeliveryRow.payload, WebhookDeliveryRow.url),
+        ),
+        (
+            select(WebhookAttemptRow)
+            .join(WebhookDeliveryRow, WebhookDeliveryRow.id == WebhookAttemptRow.delivery_id)
+            .where(delivery_of_tenant),
+            (WebhookAttemptRow.error,),
+        ),
     )
-    for comparison in comparisons:
-        comparison.options = _redacted(comparison.options, subject)
-        comparison.error_message = _redacted(comparison.error_message, subject)
-        comparison.callback_url = _redacted(comparison.callback_url, subject)
-    results = session.scalars(
-        select(ComparisonResultRow)
-        .join(ComparisonRow, ComparisonRow.id == ComparisonResultRow.comparison_id)
-        .where(ComparisonRow.tenant_id == tenant_id, _mentions(ComparisonResultRow.result, subject))
-    )
-    for result in results:
-        result.result = _redacted(result.result, subject)
-    items = session.scalars(
-        select(BatchItemRow)
-        .join(BatchRow, BatchRow.id == BatchItemRow.batch_id)
-        .where(BatchRow.tenant_id == tenant_id, _mentions(BatchItemRow.error_message, subject))
-    )
-    for item in items:
-        item.error_message = _redacted(item.error_message, subject)
-    deliveries = session.scalars(
-        select(WebhookDeliveryRow).where(
-            WebhookDeliveryRow.tenant_id == tenant_id,
-            or_(
-                _mentions(WebhookDeliveryRow.payload, subject),
-                _mentions(WebhookDeliveryRow.url, subject),
-            ),
-        )
-    )
-    for delivery in deliveries:
-        delivery.payload = _redacted(delivery.payload, subject)
-        delivery.url = _redacted(delivery.url, subject)
-    attempts = session.scalars(
-        select(WebhookAttemptRow)
-        .join(WebhookDeliveryRow, WebhookDeliveryRow.id == WebhookAttemptRow.delivery_id)
-        .where(
-            WebhookDeliveryRow.tenant_id == tenant_id, _mentions(WebhookAttemptRow.error, subject)
-        )
-    )
-    for attempt in attempts:
-        attempt.error = _redacted(attempt.error, subject)
+    for rows, columns in typed:
+        mentioning = rows.where(or_(*(_mentions(column, subject) for column in columns)))
+        for row in session.scalars(mentioning):
+            for column in columns:
+                setattr(row, column.key, _redacted(getattr(row, column.key), subject))
 
 
 def delete_unreferenced(*, session: Session, blobs: BlobStore, keys: Iterable[str]) -> list[str]:
