@@ -31,6 +31,7 @@ from api.stored_json import FastJSONResponse, with_stored
 from api.uploads import ReceivedForm, receive_form
 from broker.queue import publish_comparison_now
 from services.comparison_lifecycle import FINAL, ComparisonStatus
+from services.comparison_lifecycle.transitions import POOLED_COLUMNS
 from services.comparisons import (
     SORTS,
     StoredComparison,
@@ -120,14 +121,7 @@ class ComparisonSummary(BaseModel):
             "started_at": row.started_at,
             "finished_at": row.finished_at,
             "algorithm_version": row.algorithm_version,
-            "indicators": {
-                "pearson": row.pearson,
-                "mse": row.mse,
-                "rmse": row.rmse,
-                "coverage": row.coverage,
-                "frames_compared": row.frames_compared,
-                "markers_compared": row.markers_compared,
-            }
+            "indicators": {name: getattr(row, name) for name in POOLED_COLUMNS}
             if succeeded
             else None,
             "error": {

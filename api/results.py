@@ -14,6 +14,7 @@ from api.deps import SessionDep, TenantDep
 from api.openapi import ResultJSON
 from api.problems import MEDIA_TYPE, Problem
 from api.stored_json import with_stored
+from services.comparison_lifecycle.transitions import POOLED_COLUMNS
 from services.comparison_results import get_stored_result, list_results
 from services.errors import ComparisonNotFound
 
@@ -48,14 +49,7 @@ class ResultSummary(BaseModel):
             "algorithm_version": row.algorithm_version,
             "computed_at": row.computed_at,
             "current": current,
-            "indicators": {
-                "pearson": row.pearson,
-                "mse": row.mse,
-                "rmse": row.rmse,
-                "coverage": row.coverage,
-                "frames_compared": row.frames_compared,
-                "markers_compared": row.markers_compared,
-            },
+            "indicators": {name: getattr(row, name) for name in POOLED_COLUMNS},
             "ezc3d_version": row.ezc3d_version,
             "numpy_version": row.numpy_version,
             "duration_ms": row.duration_ms,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from datetime import datetime, timedelta
 from typing import Any, Final, cast
 
@@ -59,6 +59,15 @@ class Pooled:
     coverage: float
     frames_compared: int
     markers_compared: int
+
+    def columns(self) -> dict[str, Any]:
+        """The comparison's (and its result row's) columns of the same names."""
+        return {name: getattr(self, name) for name in POOLED_COLUMNS}
+
+
+# The pooled numbers' names: columns of comparisons and comparison_results, and
+# the keys of ``indicators`` in the API's summaries of both.
+POOLED_COLUMNS: Final = tuple(field.name for field in fields(Pooled))
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,12 +193,7 @@ def succeed(
         "comparison_id": comparison_id,
         "now": utcnow(),
         "algorithm_version": algorithm_version,
-        "pearson": pooled.pearson,
-        "mse": pooled.mse,
-        "rmse": pooled.rmse,
-        "coverage": pooled.coverage,
-        "frames_compared": pooled.frames_compared,
-        "markers_compared": pooled.markers_compared,
+        **pooled.columns(),
         "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
     }
     sql = _SUCCEED
