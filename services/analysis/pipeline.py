@@ -384,8 +384,11 @@ def _paper(
     warnings = reading_warnings(reference, candidate) + frame_warnings(reference, candidate)
     warnings += fields.pop("coverage_warnings")
     progressed = progression.progression(
-        _columns(reference.positions_mm[:n], pairs.reference_columns),
-        _columns(candidate.positions_mm[:n], pairs.candidate_columns),
+        reference.positions_mm,
+        candidate.positions_mm,
+        reference_columns=pairs.reference_columns,
+        candidate_columns=pairs.candidate_columns,
+        frames=n,
     )
     warnings += _progression_warning(progressed)
     return ComparisonResult.model_validate(

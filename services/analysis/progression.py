@@ -30,10 +30,13 @@ that share out. A treadmill walk in place has a share of a few per cent.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
+
+from services.indicators.kernel import centroid_sums
 
 DOMINANCE_SHARE: Final = 0.9
 REMEDY: Final = {"space": {"mode": "translation", "translation": "centroid_path"}}
@@ -69,60 +72,60 @@ class Progression:
         )
 
 
-def translation_share(positions_mm: np.ndarray) -> float | None:
+def translation_share(
+    positions_mm: np.ndarray, *, columns: np.ndarray | None = None, frames: int | None = None
+) -> float | None:
     """``share`` of the module docstring for ``(frames, markers, 3)``; None without variance.
 
-    From per-channel sums in one pass over the samples (it runs in every comparison,
-    the default one included): with p_mf the marker's presence, x0 = p x, and the
-    centroid path c(f) = sum_m x0_mf / sum_m p_mf, each channel's
-    sum_f p (x - c) = S1 - sum_f p c and sum_f p (x - c)^2 = S2 - 2 sum_f x0 c +
-    sum_f p c^2, the sums over c being matrix products of p with c and c^2. Each
-    channel's variance is S2 / n - (S1 / n)^2 over its n >= 2 present frames,
-    the coordinates centred first on one of the recording's samples so that lab
-    offsets of metres cost no digits.
+    Of the columns ``columns`` (None: all) over the first ``frames`` frames
+    (None: all), read in place. From one pass over the samples
+    (``kernel.centroid_sums``: it runs in every comparison, the default one
+    included): each channel's variance is S2 / n - (S1 / n)^2 over its n >= 2
+    present frames, of x and of x - c, each taken about its value at the
+    channel's first present frame, so that lab offsets of metres cost no digits
+    and a channel that never moves has a variance of exactly 0. None too when
+    the coordinates overflow the sums.
     """
-    x = np.asarray(positions_mm, dtype=np.float64)
-    if x.ndim != 3 or x.shape[2] != 3:
-        raise ValueError(f"positions must have shape (frames, markers, 3), not {x.shape}")
-    # A sample counts when all three coordinates are present (the three planes one by
-    # one: 5x faster than isfinite(x).all(axis=2) on a recording's strided layout).
-    present = np.isfinite(x[..., 0]) & np.isfinite(x[..., 1]) & np.isfinite(x[..., 2])
-    count = present.sum(axis=0).astype(np.float64)
-    usable = count >= 2
+    if np.ndim(positions_mm) != 3 or np.shape(positions_mm)[2] != 3:
+        raise ValueError(
+            f"positions must have shape (frames, markers, 3), not {np.shape(positions_mm)}"
+        )
+    found = centroid_sums(positions_mm, columns, frames)
+    usable = found.counts >= 2
     if not usable.any():
         return None
-    # Centred on one present sample: neither variance changes, the sums stay small.
-    origin = x.reshape(-1, 3)[int(np.argmax(present.ravel()))]
-    x0 = np.where(present[:, :, None], x - origin, 0.0)
-    weight = present.astype(np.float64)
-    per_frame = weight.sum(axis=1)
-    # The per-frame sum over markers as a matrix product (10x a strided reduction).
-    frame_sum = np.matmul(np.ones(x.shape[1]), x0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        path = np.where(per_frame[:, None] > 0, frame_sum / per_frame[:, None], 0.0)
-    s1 = x0.sum(axis=0)
-    s2 = np.einsum("fma,fma->ma", x0, x0)
-    n = np.maximum(count, 1.0)[:, None]
-    total = (s2 / n - (s1 / n) ** 2)[usable].sum()
-    if not total > 0.0:
+    n = found.counts[usable, None].astype(np.float64)
+    s_t, s_tt, s_e, s_ee = found.sums_mm2[:, usable]
+    with np.errstate(invalid="ignore", over="ignore"):
+        total = float((s_tt / n - (s_t / n) ** 2).sum())
+        within = float((s_ee / n - (s_e / n) ** 2).sum())
+    if not (total > 0.0 and math.isfinite(total) and math.isfinite(within)):
         return None
-    d1 = s1 - weight.T @ path
-    d2 = s2 - 2.0 * np.einsum("fma,fa->ma", x0, path) + weight.T @ (path**2)
-    within = (d2 / n - (d1 / n) ** 2)[usable].sum()
-    share = 1.0 - float(within) / float(total)
-    return float(min(1.0, max(0.0, share)))
+    share = 1.0 - within / total
+    return min(1.0, max(0.0, share))
 
 
-def progression(reference_mm: np.ndarray, candidate_mm: np.ndarray) -> Progression:
+def progression(
+    reference_mm: np.ndarray,
+    candidate_mm: np.ndarray,
+    *,
+    reference_columns: np.ndarray | None = None,
+    candidate_columns: np.ndarray | None = None,
+    frames: int | None = None,
+) -> Progression:
     """The two shares and whether either reaches ``DOMINANCE_SHARE``.
 
     Pass the samples the pooled r is computed on (paired markers, after the
     windows and the space alignment: the pipeline passes what its indicators
     correlate, so removing the centroid path, the remedy, also clears the flag),
-    each ``(frames, markers, 3)``; a
-    stack of cycles ``(cycles, points, markers, 3)`` can be passed reshaped to
-    ``(cycles * points, markers, 3)``.
+    each ``(frames, markers, 3)``, or whole recordings with their paired
+    ``*_columns`` and the ``frames`` compared (read in place, as the kernel
+    reads them); a stack of cycles ``(cycles, points, markers, 3)`` can be
+    passed reshaped to ``(cycles * points, markers, 3)``.
     """
-    shares = (translation_share(reference_mm), translation_share(candidate_mm))
+    shares = (
+        translation_share(reference_mm, columns=reference_columns, frames=frames),
+        translation_share(candidate_mm, columns=candidate_columns, frames=frames),
+    )
     dominates = any(s is not None and s >= DOMINANCE_SHARE for s in shares)
     return Progression(shares[0], shares[1], dominates)

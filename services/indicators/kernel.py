@@ -17,6 +17,10 @@ Two passes, not ``Σxy - N m_x m_y``: that one-pass form loses every digit to
 cancellation on a marker that barely moves far from the origin. Float64
 throughout, every sum taken in frame order as a plain loop would.
 
+Beside them, ``centroid_sums``: the one-pass sums of each channel about the
+path of the markers' centroid, from which ``services.analysis.progression``
+measures how much of a recording's variance that common path explains.
+
 The kernel has two implementations that give the same bits, not two answers:
 a compiled loop (``kernel_numba``: fastest per call, about a second to import
 numba and load it) and whole-array numpy (``kernel_numpy``: no start-up cost).
@@ -39,6 +43,14 @@ from services.indicators import kernel_numpy
 
 Engine: TypeAlias = Literal["numpy", "numba"]
 _Sums: TypeAlias = Callable[..., tuple[np.ndarray, ...]]
+
+
+@dataclass(frozen=True, slots=True)
+class _Loops:
+    """One engine's implementations, chosen together."""
+
+    two_pass_sums: _Sums
+    centroid_sums: _Sums
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -68,19 +80,37 @@ class MarkerSums:
     cycle_means_mm: np.ndarray  # (G, matched, 6)
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class CentroidSums:
+    """Each channel's sums about the centroid path ``c(f)`` of the markers present at frame f.
+
+    A marker counts at a frame when its three coordinates are finite; ``c(f)``
+    is the mean of the counted markers (summed in column order). For channel
+    (j, a), over its N_j counted frames in order, with ``t = x - x(f_j)`` and
+    ``e = (x - c) - (x - c)(f_j)`` about the values at the marker's first
+    counted frame f_j (so that a channel that never moves sums exact zeros,
+    and metres of lab offset cost no digits): ``sums_mm2`` ``(4, matched, 3)``
+    stacks Σ t, Σ t², Σ e, Σ e² in that order; ``counts`` ``(matched,)`` int64
+    is N_j.
+    """
+
+    counts: np.ndarray  # (matched,) N_j
+    sums_mm2: np.ndarray  # (4, matched, 3): Σ t, Σ t², Σ e, Σ e²
+
+
 # The process's one choice of implementation (see the module docstring).
 _engine: Engine = "numpy"
-_two_pass_sums: _Sums = kernel_numpy.two_pass_sums
+_loops = _Loops(kernel_numpy.two_pass_sums, kernel_numpy.centroid_sums)
 
 
-def _implementation(engine: Engine) -> _Sums:
+def _implementation(engine: Engine) -> _Loops:
     if engine == "numpy":
-        return kernel_numpy.two_pass_sums
+        return _Loops(kernel_numpy.two_pass_sums, kernel_numpy.centroid_sums)
     if engine == "numba":
         # Imported here: numba's import alone is most of a one-off command's start.
         from services.indicators import kernel_numba
 
-        return kernel_numba.two_pass_sums
+        return _Loops(kernel_numba.two_pass_sums, kernel_numba.centroid_sums)
     raise ValueError(f"no kernel engine {engine!r} (numpy or numba)")
 
 
@@ -92,13 +122,14 @@ def use_engine(engine: Engine) -> float:
     error propagates: there is no slower path to hide it behind. The choice is
     the process's, not a call's: both engines give the same bits.
     """
-    global _engine, _two_pass_sums
+    global _engine, _loops
     started = time.perf_counter()
     implementation = _implementation(engine)
     tiny = np.zeros((2, 1, 3))
     columns = np.zeros(1, dtype=np.uintp)
-    implementation(tiny, tiny, columns, columns, 2, 1)
-    _engine, _two_pass_sums = engine, implementation
+    implementation.two_pass_sums(tiny, tiny, columns, columns, 2, 1)
+    implementation.centroid_sums(tiny, columns, 2)
+    _engine, _loops = engine, implementation
     return time.perf_counter() - started
 
 
@@ -151,10 +182,31 @@ def marker_sums(
         int(x_columns.max()) >= x_mm.shape[1] or int(y_columns.max()) >= y_mm.shape[1]
     ):
         raise ValueError("a column index is outside the positions array")
-    found = _two_pass_sums(
+    found = _loops.two_pass_sums(
         x_mm, y_mm, _as_columns(x_columns), _as_columns(y_columns), int(frames), int(cycles)
     )
     return MarkerSums(*found)
+
+
+def centroid_sums(
+    positions_mm: np.ndarray, columns: np.ndarray | None = None, frames: int | None = None
+) -> CentroidSums:
+    """The sums of ``CentroidSums`` over the columns ``columns`` and the first ``frames`` frames.
+
+    ``positions_mm``: ``(frames_x, markers_x, 3)``, mm, NaN = missing; any layout
+    (copied to C order only if not in it: the sums are the same bits either way).
+    ``columns``: ``(matched,)`` column indices, None for every column in order;
+    ``frames``: None for all of them.
+    """
+    x = kernel_input(positions_mm)
+    n = x.shape[0] if frames is None else int(frames)
+    if not 0 <= n <= x.shape[0]:
+        raise ValueError(f"cannot sum {n} frames of {x.shape[0]}")
+    chosen = np.arange(x.shape[1], dtype=np.uintp) if columns is None else _as_columns(columns)
+    if chosen.ndim != 1 or (chosen.size and int(chosen.max()) >= x.shape[1]):
+        raise ValueError("a column index is outside the positions array")
+    counts, sums = _loops.centroid_sums(x, chosen, n)
+    return CentroidSums(counts, sums)
 
 
 def _as_columns(columns: np.ndarray) -> np.ndarray:

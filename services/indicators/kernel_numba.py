@@ -269,3 +269,97 @@ def _two_pass_sums(
 two_pass_sums: Callable[..., tuple[np.ndarray, ...]] = njit(
     cache=True, nogil=True, error_model="numpy"
 )(_two_pass_sums)
+
+
+def _centroid_sums(
+    positions_mm: np.ndarray, columns: np.ndarray, frames: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The arrays of ``CentroidSums`` (counts, then sums) for inputs ``centroid_sums`` checked.
+
+    One pass over the frames in order. At each frame, a scalar loop over its
+    markers reads the row (axis-major, into a small buffer), tells which
+    markers are present and sums the centroid; then, per axis, one branch-free
+    loop over the markers adds every channel's terms, which the compiler
+    vectorises across channels (each channel's own sum still runs in frame
+    order: 2x the speed of one loop doing both).
+    """
+    m = columns.shape[0]
+    counts = np.zeros(m, np.int64)
+    # [Σ t | Σ t² | Σ e | Σ e²] by axis, then marker: contiguous runs for the vector loop.
+    acc = np.zeros((4, 3, m))
+    # Each channel's first present x and x - c: the shifts of t and e.
+    origin = np.zeros((3, m))
+    d_origin = np.zeros((3, m))
+    row = np.zeros((3, m))
+    present = np.zeros(m, np.bool_)
+    fresh = np.empty(m, np.int64)  # the markers first present at this frame
+    for f in range(frames):
+        k = 0
+        new = 0
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        for j in range(m):
+            column = columns[j]
+            x0 = positions_mm[f, column, 0]
+            x1 = positions_mm[f, column, 1]
+            x2 = positions_mm[f, column, 2]
+            row[0, j] = x0
+            row[1, j] = x1
+            row[2, j] = x2
+            # x - x is 0 for a finite x and NaN for NaN or ±inf: exact, and no
+            # sum of huge coordinates can overflow into a false "missing".
+            ok = (x0 - x0) + (x1 - x1) + (x2 - x2) == 0.0
+            present[j] = ok
+            if ok:
+                k += 1
+                c0 += x0
+                c1 += x1
+                c2 += x2
+                if counts[j] == 0:
+                    fresh[new] = j
+                    new += 1
+                counts[j] += 1
+        if k == 0:
+            continue
+        c0 = c0 / k
+        c1 = c1 / k
+        c2 = c2 / k
+        for a in range(3):
+            c = c0 if a == 0 else (c1 if a == 1 else c2)
+            values = row[a]
+            shift_t = origin[a]
+            shift_e = d_origin[a]
+            for q in range(new):
+                j = fresh[q]
+                shift_t[j] = values[j]
+                shift_e[j] = values[j] - c
+            s_t = acc[0, a]
+            s_tt = acc[1, a]
+            s_e = acc[2, a]
+            s_ee = acc[3, a]
+            for j in range(m):
+                v = values[j]
+                t = v - shift_t[j]
+                e = (v - c) - shift_e[j]
+                # An absent marker adds +0.0, which changes no total (a total
+                # from +0.0 is never -0.0): a select, where a branch would
+                # keep the loop from vectorising.
+                if not present[j]:
+                    t = 0.0
+                    e = 0.0
+                s_t[j] += t
+                s_tt[j] += t * t
+                s_e[j] += e
+                s_ee[j] += e * e
+    sums = np.empty((4, m, 3))
+    for q in range(4):
+        for j in range(m):
+            for a in range(3):
+                sums[q, j, a] = acc[q, a, j]
+    return counts, sums
+
+
+centroid_sums: Callable[..., tuple[np.ndarray, np.ndarray]] = njit(
+    cache=True, nogil=True, error_model="numpy"
+)(_centroid_sums)

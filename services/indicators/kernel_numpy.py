@@ -203,3 +203,37 @@ def _settle_flat(
     centred[..., 0, :, :][x_flat | y_flat] = 0.0
     centred[..., 1, :, :][x_flat] = 0.0
     centred[..., 2, :, :][y_flat] = 0.0
+
+
+def centroid_sums(
+    positions_mm: np.ndarray, columns: np.ndarray, frames: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The arrays of ``CentroidSums`` (counts, then sums), as ``kernel_numba`` adds them up.
+
+    The centroid's sum runs over the markers in column order and every channel
+    sum over the frames in order, each from +0.0 with +0.0 for what does not
+    count; the terms are the loop's own expressions. Marker-major inside,
+    ``(frames, markers, 3)`` as given: every step is elementwise or one of the
+    two in-order totals, so the layout of the input changes nothing.
+    """
+    m = columns.shape[0]
+    if frames == 0:  # nothing counts (and no frame to take an origin from)
+        return np.zeros(m, dtype=np.int64), np.zeros((4, m, 3))
+    x = positions_mm[:frames, columns]  # (n, m, 3)
+    # Present: all three coordinates finite (plane by plane: 5x faster than .all(axis=2)).
+    ok = np.isfinite(x[..., 0]) & np.isfinite(x[..., 1]) & np.isfinite(x[..., 2])  # (n, m)
+    left_out = ~ok[:, None, :, None]
+    k = ok.sum(axis=1, dtype=np.int64)  # (n,)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        centroid = _in_order_total(np.where(ok[:, :, None], x, 0.0), axis=1)  # (n, 3)
+        np.divide(centroid, k[:, None], out=centroid, where=k[:, None] > 0)
+        first = np.argmax(ok, axis=0)  # (m,): a marker's first present frame (0 if none)
+        markers = np.arange(m)
+        terms = np.empty((frames, 4, m, 3))
+        d = np.subtract(x, centroid[:, None, :], out=terms[:, 2])
+        np.subtract(x, x[first, markers], out=terms[:, 0])
+        np.subtract(d, d[first, markers], out=d)
+        np.multiply(terms[:, 0], terms[:, 0], out=terms[:, 1])
+        np.multiply(terms[:, 2], terms[:, 2], out=terms[:, 3])
+    np.copyto(terms, 0.0, where=left_out)
+    return ok.sum(axis=0, dtype=np.int64), _in_order_total(terms)

@@ -68,3 +68,33 @@ def test_a_common_walk_added_to_a_treadmill_recording_makes_it_dominate() -> Non
     # A constant shift is no translation over time: the share does not change.
     assert translation_share(x + np.array([500.0, -200.0, 30.0])) == pytest.approx(before, rel=1e-9)
     assert translation_share(np.ones((10, 3, 3))) is None
+
+
+def _nan_share(x: np.ndarray) -> float:
+    """1 - sum var(x - centroid path) / sum var(x), per channel over its present frames."""
+    centroid = np.nanmean(x, axis=1, keepdims=True)
+    within = np.nansum(np.nanvar(x - centroid, axis=0))
+    return float(1.0 - within / np.nansum(np.nanvar(x, axis=0)))
+
+
+def test_a_sample_counts_only_with_its_three_coordinates_and_the_layout_changes_nothing() -> None:
+    reference, _ = treadmill_halves()
+    x = reference.recording.positions_mm.copy()
+    x[:, :, 0] += np.linspace(0.0, 3000.0, x.shape[0])[:, None]  # a walk of 3 m
+    x[40:90, 2, 1] = np.nan  # one coordinate missing: the whole sample is
+    x[200:260, 5] = np.nan
+    whole = x.copy()
+    whole[~np.isfinite(x).all(axis=2)] = np.nan
+    found = translation_share(x)
+    assert found is not None
+    assert found == pytest.approx(_nan_share(whole), rel=1e-9)
+    # Through columns, from another layout: the same samples give the same bits.
+    order = np.random.default_rng(3).permutation(x.shape[1])
+    assert translation_share(x[:, order]) == translation_share(x, columns=order)
+    assert translation_share(np.asfortranarray(x[:, order])) == translation_share(x, columns=order)
+
+
+def test_still_markers_metres_apart_have_no_share() -> None:
+    still = np.repeat(np.random.default_rng(5).uniform(-4000, 4000, (1, 8, 3)), 30, axis=0)
+    still[5:12, 3] = np.nan  # the centroid jumps when a marker drops out; no marker moves
+    assert translation_share(still) is None
