@@ -84,7 +84,7 @@ from services.indicators.kernel import MarkerSums, marker_sums
 from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
 from services.results.curves import STROKE_COLUMNS, Curves
-from services.results.model import ComparisonResult, RecordingFacts
+from services.results.model import ComparisonResult
 from services.results.rounding import significant, significant_one, significant_within
 
 # paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
@@ -123,10 +123,13 @@ def is_paper(options: ComparisonOptionsV2, reference: Recording, candidate: Reco
     kept) before this question is asked, and the paper compares what is left.
     """
     paper = _PAPER_OPTIONS
-    markers = options.markers.model_copy(update={"model_points": paper.markers.model_points})
-    rest_default = (
-        options.model_copy(update={"preprocess": paper.preprocess, "markers": markers}) == paper
-    )
+    # The default options themselves (every default comparison): no copies to compare.
+    rest_default = options == paper
+    if not rest_default:
+        markers = options.markers.model_copy(update={"model_points": paper.markers.model_points})
+        rest_default = (
+            options.model_copy(update={"preprocess": paper.preprocess, "markers": markers}) == paper
+        )
     no_filters = options.preprocess.fill_gaps is None and options.preprocess.lowpass is None
     same_rate = math.isclose(reference.rate_hz, candidate.rate_hz, rel_tol=1e-9)
     return rest_default and no_filters and (same_rate or not options.preprocess.resample)
@@ -157,8 +160,7 @@ def analyse_with_curves(
         candidate, cand_points = _without_model_points(candidate)
         model_points = {"reference": ref_points, "candidate": cand_points}
     if is_paper(options, reference, candidate):
-        paper = _paper(reference, candidate, options, model_points)
-        return Analysis(paper.model_copy(update=_read_facts(as_read)), None)
+        return Analysis(_paper(reference, candidate, options, model_points, as_read), None)
 
     ref = _prepare(reference, options, "reference", None)
     cand = _prepare(candidate, options, "candidate", reference.rate_hz)
@@ -288,13 +290,10 @@ def analyse_with_curves(
             "markers": None if mapping is None else _pairing_section(mapping),
             "model_points_set_aside": model_points,
             "curves": None if curves is None else curves.info(),
+            **as_read,
         }
     )
-    return Analysis(result.model_copy(update=_read_facts(as_read)), curves)
-
-
-def _read_facts(facts: dict[str, dict[str, Any]]) -> dict[str, RecordingFacts]:
-    return {role: RecordingFacts.model_validate(found) for role, found in facts.items()}
+    return Analysis(result, curves)
 
 
 def _without_model_points(recording: Recording) -> tuple[Recording, int]:
@@ -369,8 +368,12 @@ def _paper(
     candidate: Recording,
     options: ComparisonOptionsV2,
     model_points: dict[str, int] | None,
+    as_read: dict[str, dict[str, Any]],
 ) -> ComparisonResult:
-    """The paper's frame-by-frame comparison: the kernel over the recordings' own arrays."""
+    """The paper's frame-by-frame comparison: the kernel over the recordings' own arrays.
+
+    ``as_read``: the ``reference`` and ``candidate`` facts of the recordings as read.
+    """
     pairs = pair_markers(reference, candidate)
     n = min(reference.frames, candidate.frames)
     sums = marker_sums(
@@ -399,6 +402,7 @@ def _paper(
             "alignment": {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}},
             "model_points_set_aside": model_points,
             "progression": _rounded(progressed.to_dict()),
+            **as_read,
         }
     )
 
@@ -473,8 +477,6 @@ def _indicator_fields(
             "reference": set_aside_section(reference),
             "candidate": set_aside_section(candidate),
         },
-        "reference": _facts(reference),
-        "candidate": _facts(candidate),
         "coverage_warnings": coverage_warnings(coverage, absent),
     }
 
