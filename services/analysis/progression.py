@@ -86,19 +86,16 @@ def translation_share(
     and a channel that never moves has a variance of exactly 0. None too when
     the coordinates overflow the sums.
     """
-    if np.ndim(positions_mm) != 3 or np.shape(positions_mm)[2] != 3:
-        raise ValueError(
-            f"positions must have shape (frames, markers, 3), not {np.shape(positions_mm)}"
-        )
     found = centroid_sums(positions_mm, columns, frames)
     usable = found.counts >= 2
     if not usable.any():
         return None
-    n = found.counts[usable, None].astype(np.float64)
-    s_t, s_tt, s_e, s_ee = found.sums_mm2[:, usable]
+    n = np.where(usable, found.counts, 1).astype(np.float64)[:, None]
     with np.errstate(invalid="ignore", over="ignore"):
-        total = float((s_tt / n - (s_t / n) ** 2).sum())
-        within = float((s_ee / n - (s_e / n) ** 2).sum())
+        mean = found.sums_mm2[0::2] / n  # (2, markers, 3): of t, of e
+        variance = found.sums_mm2[1::2] / n - mean * mean
+    variance[:, ~usable] = 0.0
+    total, within = variance.reshape(2, -1).sum(axis=1).tolist()
     if not (total > 0.0 and math.isfinite(total) and math.isfinite(within)):
         return None
     share = 1.0 - within / total
