@@ -74,6 +74,7 @@ bench: $(VENV)/.synced-dev
 	$(BIN)/python benchmarks/bench_indicators.py
 	$(BIN)/python benchmarks/bench_parse.py
 	$(BIN)/python benchmarks/bench_analysis.py
+	$(BIN)/python benchmarks/bench_analyse_ab.py
 	$(BIN)/python benchmarks/bench_dtw.py
 	$(BIN)/python benchmarks/bench_service.py
 	$(BIN)/python benchmarks/bench_batch.py

@@ -94,7 +94,11 @@ from services.results.rounding import significant, significant_one, significant_
 # Vicon files with Plug-in Gait output), rowing strokes and marker auto-mapping.
 # c3dsim-5: where and how the two differ (spm, difference) and the progression
 # flag in every result; no number of c3dsim-4 changes.
-ALGORITHM_VERSION: Final = "c3dsim-5"
+# c3dsim-6: the progression shares from one pass about each channel's first value
+# (``kernel.centroid_sums``): they may differ from c3dsim-5's by up to 1e-10, in their
+# 12th digit or where c3dsim-5 stored rounding about 0 (1e-13 to 1e-10) after the
+# centroid path's removal, now 0 or 1e-16; no other number changes.
+ALGORITHM_VERSION: Final = "c3dsim-6"
 # The default options, built once (options are frozen): building them validates and
 # deep-copies every default section, on every comparison otherwise.
 _PAPER_OPTIONS: Final = ComparisonOptionsV2()

@@ -95,7 +95,7 @@ def translation_share(
         mean = found.sums_mm2[0::2] / n  # (2, markers, 3): of t, of e
         variance = found.sums_mm2[1::2] / n - mean * mean
     variance[:, ~usable] = 0.0
-    total, within = variance.reshape(2, -1).sum(axis=1).tolist()
+    total, within = (float(v) for v in variance.reshape(2, -1).sum(axis=1))
     if not (total > 0.0 and math.isfinite(total) and math.isfinite(within)):
         return None
     share = 1.0 - within / total
