@@ -9,6 +9,7 @@ import math
 import time
 import uuid
 from datetime import datetime
+from types import SimpleNamespace
 from typing import Annotated, Any, Final
 
 from fastapi import APIRouter, Header, Query, Request
@@ -100,10 +101,11 @@ class ComparisonSummary(BaseModel):
     error: ComparisonFailure | None
 
     @classmethod
-    def fields_of(cls, row: ComparisonRow) -> dict[str, Any]:
+    def fields_of(cls, row: Any) -> dict[str, Any]:
         """The summary as plain JSON-ready values (what ``of`` validates, what a poll sends).
 
-        ``row`` is a ``ComparisonRow`` or a row of the comparisons table's columns.
+        ``row`` is a ``ComparisonRow`` or a row of the comparisons table's columns
+        read by name (``create_comparison_now``'s, ``read_stored_comparison``'s).
         """
         succeeded = row.status == ComparisonStatus.SUCCEEDED
         failed = row.status == ComparisonStatus.FAILED
@@ -184,7 +186,7 @@ async def _create_and_publish(
     candidate_id: uuid.UUID,
     options: dict[str, Any] | None,
     callback_url: str | None,
-) -> ComparisonRow:
+) -> SimpleNamespace:
     if callback_url is not None:
         # The SSRF guard, as for /v1/webhooks (and again before every send);
         # in a thread: it resolves the host name.
@@ -206,6 +208,8 @@ async def _create_and_publish(
             options=options,
             callback_url=callback_url,
         )
+    # Before anything can announce it: a wait for it then needs no read first.
+    services.completions.created(str(row.id), tenant_id)
     # Only now: a worker must find the row the message names. If Redis is
     # down the comparison still exists, queued; the row is what counts (the
     # sweeper publishes it again).
@@ -345,6 +349,34 @@ def requested_wait_s(prefer: str | None) -> float:
     return 0.0
 
 
+async def _read_once_final(
+    services: AppServices, tenant_id: uuid.UUID, comparison_id: uuid.UUID, wait_s: float
+) -> StoredComparison:
+    """The comparison once it has succeeded or failed, or as it is after ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    key = str(comparison_id)
+    # Listening before the first read: a finish announced in between is not missed.
+    async with services.completions.watch(key) as finished:
+        # One this process just queued cannot have finished unannounced: read it
+        # once it is announced (or at the recheck), not before as well.
+        comparison = (
+            None
+            if services.completions.unfinished(key, tenant_id)
+            else await _read(services, tenant_id, comparison_id)
+        )
+        while comparison is None or comparison.row.status not in FINAL:
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(min(remaining, RECHECK_S)):
+                        await finished.wait()
+                finished.clear()
+            elif comparison is not None:
+                break
+            comparison = await _read(services, tenant_id, comparison_id)
+    return comparison
+
+
 @router.get(
     "/{comparison_id}",
     response_model=ComparisonOut,
@@ -364,18 +396,7 @@ async def get(
     if wait_s <= 0:
         comparison = await _read(services, tenant_id, comparison_id)
     else:
-        deadline = time.monotonic() + wait_s
-        # Listening before the first read: a finish announced in between is not missed.
-        async with services.completions.watch(str(comparison_id)) as finished:
-            comparison = await _read(services, tenant_id, comparison_id)
-            while comparison.row.status not in FINAL:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(finished.wait(), min(remaining, RECHECK_S))
-                finished.clear()
-                comparison = await _read(services, tenant_id, comparison_id)
+        comparison = await _read_once_final(services, tenant_id, comparison_id, wait_s)
     headers = {"Preference-Applied": f"wait={wait_s:g}"} if wait_s > 0 else None
     # The result goes out as PostgreSQL stored it: spliced, not decoded and re-encoded.
     envelope = ComparisonSummary.fields_of(comparison.row)

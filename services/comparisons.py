@@ -6,8 +6,10 @@ is where the API and the worker find every operation on comparisons.
 
 from __future__ import annotations
 
+import functools
 import uuid
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any, Final, cast
 
 from psycopg import AsyncConnection
@@ -57,6 +59,7 @@ SORTS: Final = tuple(name for column in _SORTABLE for name in (column, f"-{colum
 
 _COMPARISONS = cast(Table, ComparisonRow.__table__)
 _RECORDINGS = cast(Table, RecordingRow.__table__)
+_COLUMN_KEYS: Final = tuple(column.key for column in _COMPARISONS.c)
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,7 +132,6 @@ SELECT %(id)s, %(tenant_id)s, %(reference_id)s, %(candidate_id)s, %(options)s,
     %(options_schema_version)s, %(status)s, %(attempts)s, %(callback_url)s, %(created_at)s
 WHERE (SELECT count(*) FROM recordings WHERE tenant_id = %(tenant_id)s AND id = ANY(%(pair)s))
     = %(owned)s
-RETURNING id
 """
 _STORED: Final = (
     "SELECT id, markers, frames, rate_hz FROM recordings WHERE tenant_id = %s AND id = ANY(%s)"
@@ -144,15 +146,17 @@ async def create_comparison_now(
     candidate_id: uuid.UUID,
     options: dict[str, Any] | None,
     callback_url: str | None,
-) -> ComparisonRow:
+) -> SimpleNamespace:
     """``create_comparison`` on an asyncio connection in autocommit: committed on return.
 
     The same checks and the same row, one prepared statement (two if the
     options name markers) sent from the event loop: what ``POST
     /v1/comparisons`` runs, where a thread hand-off and the ORM's session
-    cost more than the statement.
+    cost more than the statement. The row comes back as its columns read by
+    name (as ``read_stored_comparison``'s), not an ORM instance: nothing
+    will load or change it.
     """
-    validated, parsed, check = _validated(options)
+    validated, parsed, check = _defaults() if not options else _validated(options)
     pair = [reference_id] if reference_id == candidate_id else [reference_id, candidate_id]
     if check:
         found = await _stored_now(connection, tenant_id, pair)
@@ -167,11 +171,18 @@ async def create_comparison_now(
     params = {**values, "options": Jsonb(validated), "pair": pair, "owned": len(pair)}
     async with connection.cursor() as cursor:
         await cursor.execute(_INSERT_IF_OWNED, params, prepare=True)
-        inserted = await cursor.fetchone()
-    if inserted is None:
+        inserted = cursor.rowcount == 1
+    if not inserted:
         known = await _stored_now(connection, tenant_id, pair)
         raise RecordingNotFound(next(r for r in pair if r not in known))
-    return _as_inserted(values)
+    return SimpleNamespace(**_every_column(values))
+
+
+@functools.cache
+def _defaults() -> tuple[dict[str, Any], ComparisonOptionsV2, bool]:
+    """``_validated(None)``, once: most requests name no options, and validating the
+    defaults cost as much as the rest of the request's Python. Shared: never changed."""
+    return _validated(None)
 
 
 def _validated(options: dict[str, Any] | None) -> tuple[dict[str, Any], ComparisonOptionsV2, bool]:
@@ -203,8 +214,12 @@ def _check_fit(
 
 def _as_inserted(values: dict[str, Any]) -> ComparisonRow:
     # Every column set (the rest None, as inserted): reading one never loads it.
-    unset = {column.key: None for column in _COMPARISONS.c if column.key not in values}
-    return ComparisonRow(**values, **unset)
+    return ComparisonRow(**_every_column(values))
+
+
+def _every_column(values: dict[str, Any]) -> dict[str, Any]:
+    """An inserted row's columns: ``values``, and None for every column they leave unset."""
+    return {key: values.get(key) for key in _COLUMN_KEYS}
 
 
 async def _stored_now(
