@@ -15,6 +15,9 @@ backends used per comparison (from /proc).
 BEGIN and COMMIT are statements too (``track_utility``): a transaction
 around one statement is two more round trips, and shows here.
 
+``--setting NAME=VALUE`` and ``--sql STATEMENT`` measure a what-if the same
+way (``--setting synchronous_commit=off``; ``--sql "ALTER TABLE ..."``).
+
 Not part of the test suite: it asserts nothing, it prints. Like
 ``bench_service.py`` it runs against any checkout with the same layout:
 copy it there to count an older commit's statements.
@@ -35,7 +38,14 @@ import psycopg
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.bench_service import HttpConnection, make_recordings, push, upload
+from benchmarks.bench_service import (
+    HttpConnection,
+    cpu_seconds,
+    make_recordings,
+    push,
+    servers_of,
+    upload,
+)
 from tests.e2e.client import make_key
 from tests.e2e.stack import running_stack
 
@@ -107,7 +117,7 @@ def backends(conninfo: str, sides: dict[str, int]) -> dict[int, str]:
             continue
         mine, peer = int(fields[5]), int(fields[7])
         backend = owners.get(mine)
-        if backend not in pids:
+        if backend is None or backend not in pids:
             continue
         client = owners.get(peer)
         side = "other"
@@ -134,6 +144,12 @@ async def _run(args: argparse.Namespace, base: Path) -> None:
             connection.execute("ALTER SYSTEM SET shared_preload_libraries = 'pg_stat_statements'")
             connection.execute("ALTER SYSTEM SET pg_stat_statements.track_planning = on")
             connection.execute("ALTER SYSTEM SET pg_stat_statements.track_utility = on")
+            # What-ifs, measured the same way: a server setting, a change of the schema.
+            for setting in args.setting:
+                name, _, value = setting.partition("=")
+                connection.execute(f"ALTER SYSTEM SET {name} = '{value}'")
+            for statement in args.sql:
+                connection.execute(statement)
         stack.stop_postgres()
         stack.start_postgres()
         with psycopg.connect(conninfo, autocommit=True) as connection:
@@ -154,7 +170,10 @@ async def _run(args: argparse.Namespace, base: Path) -> None:
             sides = {"api": stack.api.pid, "worker": stack.worker.pid}
             named = backends(conninfo, sides)
             before = {pid: _cpu_s(pid) for pid in named}
+            roots = {"postgres": servers_of(base / "stack", stack.redis_url)["postgres"]}
+            server_before = cpu_seconds(roots)["postgres"]
             await push(connections, workload, 0.0)
+            server_s = cpu_seconds(roots)["postgres"] - server_before
             # A backend opened during the run counts from its start.
             cpu: dict[str, float] = {}
             for pid, side in backends(conninfo, sides).items():
@@ -185,8 +204,9 @@ async def _run(args: argparse.Namespace, base: Path) -> None:
             f"{per_calls:9.3f} {exec_ms / n:8.4f} {plan_ms / n:8.4f}  {_short(query, args.width)}"
         )
     print(f"{total_calls:9.3f} {total_ms:8.4f}           all statements (exec + plan)")
-    sides = ", ".join(f"{side} {used / n * 1000.0:.2f}" for side, used in sorted(cpu.items()))
-    print(f"backend CPU ms per comparison: {sides}")
+    per_side = ", ".join(f"{side} {used / n * 1000.0:.2f}" for side, used in sorted(cpu.items()))
+    print(f"backend CPU ms per comparison: {per_side}")
+    print(f"PostgreSQL's every process: {server_s / n * 1000.0:.2f} ms of CPU per comparison")
 
 
 def main() -> None:
@@ -196,6 +216,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--recordings", type=int, default=6)
     parser.add_argument("--width", type=int, default=150)
+    parser.add_argument(
+        "--setting", action="append", default=[], help="NAME=VALUE, set for the run (a what-if)"
+    )
+    parser.add_argument(
+        "--sql", action="append", default=[], help="a statement run first (a what-if)"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="c3dsim-statements-") as base:
         asyncio.run(_run(args, Path(base)))
