@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Annotated
 
 import redis.asyncio
@@ -17,7 +17,6 @@ from api.auth import require_tenant
 from api.completions import Completions
 from api.sandboxes import SandboxPool
 from services.db.async_pool import AsyncReadPool
-from services.db.session import make_session_factory
 from services.settings import Settings
 from services.storage import BlobStore
 
@@ -34,17 +33,10 @@ class AppServices:
     celery: Celery
     redis: redis.asyncio.Redis
     completions: Completions
-    # Polls, read from the event loop itself (no thread, no ORM): see there.
+    # The requests that are one statement (asking for a comparison, a poll),
+    # sent from the event loop itself in autocommit (no thread, no ORM, no
+    # BEGIN and COMMIT round trips): see there.
     reads: AsyncReadPool
-    # Sessions whose every statement commits on its own: for requests that
-    # are one statement (a poll, asking for a comparison), without BEGIN and
-    # COMMIT round trips. Made from ``engine``.
-    single_statements: sessionmaker[Session] = field(init=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(
-            self, "single_statements", make_session_factory(self.engine, autocommit=True)
-        )
 
 
 # The two below are ``async`` only so that FastAPI calls them in the event loop:
