@@ -231,7 +231,13 @@ async def require_tenant(
     and left the owner in the request's state; an app built without the gate
     authenticates here.
     """
+    return (await request_owner(request)).tenant_id
+
+
+async def request_owner(request: Request) -> KeyOwner:
+    """The owner of the request's key: the gate's, or authenticated now, once per request."""
     owner: KeyOwner | None = getattr(request.state, OWNER_STATE, None)
     if owner is None:
         owner = await authenticate_request(request)
-    return owner.tenant_id
+        setattr(request.state, OWNER_STATE, owner)
+    return owner

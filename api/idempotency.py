@@ -19,7 +19,8 @@ from fastapi import Depends, Header, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
-from api.deps import AppServices, ServicesDep, TenantDep
+from api.auth import request_owner
+from api.deps import AppServices
 from api.problems import Problem, field_error
 from services import idempotency
 from services.idempotency import IdempotencyKeyInUse, IdempotencyKeyReused, StoredResponse
@@ -103,8 +104,6 @@ class Idempotency:
 
 async def get_idempotency(  # async: called in the loop, not a thread (api.deps)
     request: Request,
-    services: ServicesDep,
-    tenant_id: TenantDep,
     idempotency_key: Annotated[
         str | None,
         Header(
@@ -114,6 +113,12 @@ async def get_idempotency(  # async: called in the loop, not a thread (api.deps)
         ),
     ] = None,
 ) -> Idempotency:
+    # The services and the tenant are not declared as dependencies here: FastAPI
+    # solves a declared one again for each dependency that declares it (caching
+    # only its value), and the endpoints declare both already (the 401 and the
+    # security scheme in OpenAPI come from their ``TenantDep``).
+    services: AppServices = request.app.state.services
+    tenant_id = (await request_owner(request)).tenant_id
     key = idempotency_key
     if key is not None and not (
         0 < len(key) <= _MAX_KEY_LENGTH and key.isascii() and key.isprintable()
