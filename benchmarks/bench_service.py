@@ -207,6 +207,10 @@ class HttpConnection:
         if self._writer is not None:
             self._writer.close()
 
+    def reset(self) -> None:
+        """Forget the connection (closed or not): the next request opens a new one."""
+        self._reader = self._writer = None
+
 
 @dataclass
 class Variant:

@@ -51,6 +51,8 @@ class Stack:
     base: Path | None = None
     environment: dict[str, str] | None = None
     cleanup: ExitStack | None = None
+    # The checkout whose API and worker run (benchmarks/bench_service_ab.py: another one).
+    repo: Path = REPO
 
     @property
     def blobs_dir(self) -> Path:
@@ -117,7 +119,7 @@ class Stack:
         with open(self.worker_log, "wb") as log:
             self.worker = subprocess.Popen(
                 worker_command(concurrency),
-                cwd=REPO,
+                cwd=self.repo,
                 env=self.environment,
                 stdin=subprocess.DEVNULL,
                 stdout=log,
@@ -175,8 +177,14 @@ def running_stack(
     upload_limit_bytes: int = 256 * 2**20,
     worker_concurrency: int = 2,
     env: Mapping[str, str] | None = None,
+    repo: Path = REPO,
 ) -> Iterator[Stack]:
-    """Start everything under ``base``; stop it all (children first) when the block ends."""
+    """Start everything under ``base``; stop it all (children first) when the block ends.
+
+    ``repo``: the checkout whose API and worker run, with this interpreter (so
+    with this checkout's dependencies) on this checkout's migrations; this one
+    unless a benchmark compares two.
+    """
     data_dir = base / "data"
     data_dir.mkdir(parents=True, exist_ok=True)
     with ExitStack() as stack:
@@ -206,7 +214,7 @@ def running_stack(
             with open(logs[name], "wb") as log:
                 process = subprocess.Popen(
                     command,
-                    cwd=REPO,
+                    cwd=repo,
                     env=environment,
                     stdin=subprocess.DEVNULL,
                     stdout=log,
@@ -228,6 +236,7 @@ def running_stack(
             base=base,
             environment=environment,
             cleanup=stack,
+            repo=repo,
         )
         try:
             wait_ready(running.url, list(processes.values()), timeout_s=_READY_TIMEOUT_S)
