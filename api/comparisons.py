@@ -29,7 +29,7 @@ from api.problems import MEDIA_TYPE, Problem, field_error
 from api.recordings import store_received
 from api.stored_json import FastJSONResponse, with_stored
 from api.uploads import ReceivedForm, receive_form
-from broker.queue import publish_comparison_now
+from broker.drain import publish_comparison_now
 from services.comparison_lifecycle import FINAL, ComparisonStatus
 from services.comparison_lifecycle.transitions import POOLED_COLUMNS
 from services.comparisons import (
@@ -210,7 +210,12 @@ async def _create_and_publish(
     # down the comparison still exists, queued; the row is what counts (the
     # sweeper publishes it again).
     try:
-        await publish_comparison_now(services.redis, row.id)
+        await publish_comparison_now(
+            services.redis,
+            row.id,
+            slots=services.settings.drain_slots,
+            slot_ttl_s=services.settings.drain_slot_ttl_s,
+        )
     except Exception:
         log.exception("could not queue a comparison", extra={"comparison_id": str(row.id)})
     return row

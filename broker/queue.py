@@ -30,11 +30,12 @@ from collections.abc import Sequence
 from typing import Any, Final
 
 import redis
-import redis.asyncio
 from celery import Celery
 
 RUN_COMPARISON_TASK: Final = "c3dsim.run_comparison"
 RUN_BATCH_ITEM_TASK: Final = "c3dsim.run_batch_item"
+# broker.drain: runs the API's interactive comparisons, many per message.
+DRAIN_TASK: Final = "c3dsim.drain_interactive"
 INTERACTIVE_QUEUE: Final = "interactive"
 BATCH_QUEUE: Final = "batch"
 # Every queue the service uses, for whatever looks at all of them (the
@@ -53,6 +54,11 @@ _PUBLISH_RETRY_POLICY: Final = {
     "interval_max": 0.2,
 }
 _SOFT_LIMIT_MARGIN_S: Final = 10
+
+
+def soft_time_limit(time_limit_s: float) -> float:
+    """The soft limit that goes with a hard one: early enough to record the failure."""
+    return max(1, time_limit_s - _SOFT_LIMIT_MARGIN_S)
 
 
 def make_celery(
@@ -79,12 +85,13 @@ def make_celery(
         task_ignore_result=True,
         task_store_errors_even_if_ignored=False,
         task_time_limit=task_time_limit_s,
-        task_soft_time_limit=max(1, task_time_limit_s - _SOFT_LIMIT_MARGIN_S),
+        task_soft_time_limit=soft_time_limit(task_time_limit_s),
         task_serializer="json",
         accept_content=["json"],
         task_default_queue=INTERACTIVE_QUEUE,
         task_routes={
             RUN_COMPARISON_TASK: {"queue": INTERACTIVE_QUEUE},
+            DRAIN_TASK: {"queue": INTERACTIVE_QUEUE},
             RUN_BATCH_ITEM_TASK: {"queue": BATCH_QUEUE},
         },
         task_publish_retry_policy=_PUBLISH_RETRY_POLICY,
@@ -173,16 +180,6 @@ def task_message(task: str, args: Sequence[str], queue: str) -> bytes:
     return json.dumps(message).encode()
 
 
-async def publish_comparison_now(client: redis.asyncio.Redis, comparison_id: uuid.UUID) -> None:
-    """``publish_comparison`` from an event loop: one LPUSH, no thread. After the commit.
-
-    The list is the queue's at priority 0 (kombu's key for it is the queue's
-    name). Raises what redis raises when Redis cannot be reached.
-    """
-    message = task_message(RUN_COMPARISON_TASK, [str(comparison_id)], INTERACTIVE_QUEUE)
-    await client.lpush(INTERACTIVE_QUEUE, message)
-
-
 def publish_batch_items(celery_app: Celery, item_ids: Sequence[uuid.UUID | str]) -> None:
     """Queue batch items on the batch queue, over one broker connection. After the commit.
 
@@ -209,6 +206,7 @@ def announce_finished(client: redis.Redis, comparison_id: uuid.UUID | str) -> No
 
 __all__ = [
     "BATCH_QUEUE",
+    "DRAIN_TASK",
     "FINISHED_CHANNEL",
     "INTERACTIVE_QUEUE",
     "QUEUES",
@@ -218,6 +216,6 @@ __all__ = [
     "make_celery",
     "publish_batch_items",
     "publish_comparison",
-    "publish_comparison_now",
+    "soft_time_limit",
     "task_message",
 ]

@@ -26,6 +26,17 @@ class Settings(BaseSettings):
         default=256 * 2**20, gt=0, validation_alias="C3DSIM_UPLOAD_LIMIT_BYTES"
     )
     worker_concurrency: int = Field(default=2, gt=0, validation_alias="C3DSIM_WORKER_CONCURRENCY")
+    # Interactive comparisons run in drain tasks (broker.drain): at most this
+    # many at once (unset: the worker's concurrency; set it to the sum of every
+    # worker's concurrency where there are several), each running up to
+    # drain_max_comparisons or for drain_max_s, then letting a batch item in.
+    drain_slots_setting: int | None = Field(
+        default=None, gt=0, validation_alias="C3DSIM_DRAIN_SLOTS"
+    )
+    drain_max_comparisons: int = Field(
+        default=16, gt=0, validation_alias="C3DSIM_DRAIN_MAX_COMPARISONS"
+    )
+    drain_max_s: float = Field(default=2.0, gt=0, validation_alias="C3DSIM_DRAIN_MAX_S")
     port: int = Field(default=8000, gt=0, lt=65536, validation_alias="PORT")
     # Parsing uploads: a file gets parse_floor_s + parse_s_per_mb per MB of it
     # (ezc3d reads about 30 ms/MB plus 50 ms here; this is 10-20 times that),
@@ -108,12 +119,43 @@ class Settings(BaseSettings):
     def _redelivery_after_the_longest_task(self) -> Settings:
         # Redis redelivers an unacknowledged task after the visibility timeout;
         # shorter than a task's hard limit, a slow task would run twice.
-        if self.visibility_timeout_s <= self.task_time_limit_s:
+        # A drain's limits are the task's plus drain_max_s (see longest_run_s).
+        if self.visibility_timeout_s <= self.longest_run_s:
             raise ValueError(
                 f"C3DSIM_VISIBILITY_TIMEOUT_S ({self.visibility_timeout_s}) must exceed "
-                f"C3DSIM_TASK_TIME_LIMIT_S ({self.task_time_limit_s})"
+                f"C3DSIM_TASK_TIME_LIMIT_S ({self.task_time_limit_s}) plus "
+                f"C3DSIM_DRAIN_MAX_S ({self.drain_max_s:g})"
             )
         return self
+
+    @property
+    def drain_slots(self) -> int:
+        return (
+            self.worker_concurrency
+            if self.drain_slots_setting is None
+            else self.drain_slots_setting
+        )
+
+    @property
+    def longest_run_s(self) -> float:
+        """The longest a comparison can be running in a live task: the time limit,
+        plus drain_max_s for one in a drain.
+
+        A drain starts comparisons only during its first drain_max_s and its
+        limits are the task's plus that much, so that each comparison in it
+        has at least the task time limit (and at most drain_max_s more).
+        """
+        return self.task_time_limit_s + self.drain_max_s
+
+    @property
+    def drain_slot_ttl_s(self) -> float:
+        """How long a drain's slot outlives its last sign of life (a killed drain's).
+
+        Refreshed at every comparison the drain takes, so above the longest
+        run; a slot held past it by a killed drain only delays new drains
+        (the sweeper runs the rows meanwhile, see broker.drain).
+        """
+        return self.longest_run_s + 10.0
 
     @model_validator(mode="after")
     def _object_store_is_named(self) -> Settings:

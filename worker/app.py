@@ -38,7 +38,13 @@ celery_app = make_celery(
 )
 celery_app.conf.update(
     worker_concurrency=settings.worker_concurrency,
-    include=["worker.comparisons", "worker.webhooks", "worker.periodic", "worker.batches"],
+    include=[
+        "worker.comparisons",
+        "worker.drain",
+        "worker.webhooks",
+        "worker.periodic",
+        "worker.batches",
+    ],
 )
 
 

@@ -1,4 +1,7 @@
-"""The task that computes one comparison: ``c3dsim.run_comparison(comparison_id)``."""
+"""The task that computes one comparison: ``c3dsim.run_comparison(comparison_id)``.
+
+``run_one`` is its body, which the drain (``worker.drain``) runs for each id it pops.
+"""
 
 from __future__ import annotations
 
@@ -17,7 +20,6 @@ log = logging.getLogger("c3dsim.worker.comparisons")
 
 
 def _run(comparison_id: str) -> str:
-    """Idempotent: ``run_comparison`` claims the row first and upserts its result."""
     with log_context(comparison_id=comparison_id):
         try:
             parsed = uuid.UUID(comparison_id)
@@ -25,6 +27,17 @@ def _run(comparison_id: str) -> str:
             # Retrying cannot fix a malformed message.
             log.error("task message with an invalid comparison id")
             return "rejected"
+        return run_one(parsed)
+
+
+def run_one(comparison_id: uuid.UUID) -> str:
+    """Run the comparison, announce it, send its webhooks; its final status.
+
+    Idempotent: ``run_comparison`` claims the row first and upserts its result.
+    Raises what ``run_comparison`` raises (the comparison already recorded
+    ``failed`` if it was its fault), the soft time limit included.
+    """
+    with log_context(comparison_id=str(comparison_id)):
         services = worker_services()
         began = time.perf_counter()
         try:
@@ -33,15 +46,16 @@ def _run(comparison_id: str) -> str:
                 single_statements=services.single_statements,
                 recordings=services.recordings,
                 blobs=services.blobs,
-                comparison_id=parsed,
+                comparison_id=comparison_id,
                 public_url=settings.public_url,
-                running_stale_after_s=settings.task_time_limit_s,
+                # A drain's comparison may run up to this long (its limits are longer).
+                running_stale_after_s=settings.longest_run_s,
             )
         except ComparisonNotFound:
             log.error("task message for a comparison that does not exist")
             return "rejected"
         finally:
-            _announce(services, parsed)
+            _announce(services, comparison_id)
         status = outcome.status
         # Only when this run enqueued some: a task per comparison otherwise
         # doubles the worker's load. Deliveries enqueued by a run that raised

@@ -190,7 +190,7 @@ def sweep(services: PeriodicServices) -> None:
     """The sweeper's round (``services.sweeper``), with the limits from the settings."""
     limits = SweepLimits(
         stuck_after_s=services.settings.stuck_queued_after_s,
-        running_deadline_s=services.settings.task_time_limit_s + RUNNING_GRACE_S,
+        running_deadline_s=services.settings.longest_run_s + RUNNING_GRACE_S,
         max_attempts=services.settings.max_attempts,
     )
     sweep_comparisons(

@@ -1,8 +1,8 @@
 """The message the API pushes onto Redis itself is the one Celery's producer would push.
 
 ``broker.queue.task_message`` builds Celery's protocol-2 message in kombu's
-Redis envelope without kombu (the API's publish is one LPUSH from its event
-loop). Compared here with what ``send_task`` really writes, on a real
+Redis envelope without kombu (the API's publish is one script in Redis, from
+its event loop: ``broker.drain``). Compared here with what ``send_task`` really writes, on a real
 redis-server, so that a Celery or kombu upgrade that changes the format
 fails this test rather than the queue. That a real worker runs it is shown
 by every end-to-end comparison test.
@@ -22,12 +22,14 @@ import pytest
 import redis
 import redis.asyncio
 
+from broker.drain import publish_comparison_now
 from broker.queue import (
+    DRAIN_TASK,
     INTERACTIVE_QUEUE,
     RUN_COMPARISON_TASK,
     make_celery,
     publish_comparison,
-    publish_comparison_now,
+    task_message,
 )
 from devstack.servers import free_port, start_redis
 
@@ -62,19 +64,20 @@ def _shape(message: dict[str, Any]) -> dict[str, Any]:
     return {**rest, "headers": headers, "properties": properties, "body": body}
 
 
-def test_the_api_pushes_what_celery_would_for_the_same_comparison(redis_url: str) -> None:
+def test_the_message_built_directly_is_what_celery_would_push_for_the_same_comparison(
+    redis_url: str,
+) -> None:
     comparison_id = uuid.uuid4()
     app = make_celery(redis_url, visibility_timeout_s=3700, task_time_limit_s=600)
     publish_comparison(app, comparison_id)
     by_celery = _pushed(redis_url)
     app.close()
 
-    async def push() -> None:
-        client = redis.asyncio.Redis.from_url(redis_url)
-        await publish_comparison_now(client, comparison_id)
-        await client.aclose()
-
-    asyncio.run(push())
+    client = redis.Redis.from_url(redis_url)
+    client.lpush(
+        INTERACTIVE_QUEUE, task_message(RUN_COMPARISON_TASK, [str(comparison_id)], INTERACTIVE_QUEUE)
+    )
+    client.close()
     by_api = _pushed(redis_url)
 
     assert _shape(by_api) == _shape(by_celery)
@@ -84,3 +87,27 @@ def test_the_api_pushes_what_celery_would_for_the_same_comparison(redis_url: str
     assert by_api["headers"]["id"] == by_api["headers"]["root_id"]
     assert by_api["headers"]["id"] == by_api["properties"]["correlation_id"]
     assert by_api["headers"]["id"] != by_celery["headers"]["id"]
+
+
+def test_the_drain_the_api_publishes_is_what_celery_would_push_for_that_task(
+    redis_url: str,
+) -> None:
+    async def push() -> None:
+        client = redis.asyncio.Redis.from_url(redis_url)
+        published = await publish_comparison_now(
+            client, uuid.uuid4(), slots=1, slot_ttl_s=60.0
+        )
+        assert published, "no drain held the one slot"
+        await client.aclose()
+
+    asyncio.run(push())
+    by_api = _pushed(redis_url)
+    token = json.loads(base64.b64decode(by_api["body"]))[0][0]
+
+    app = make_celery(redis_url, visibility_timeout_s=3700, task_time_limit_s=600)
+    app.send_task(DRAIN_TASK, args=[token])
+    by_celery = _pushed(redis_url)
+    app.close()
+
+    assert _shape(by_api) == _shape(by_celery)
+    assert by_api["headers"]["task"] == DRAIN_TASK

@@ -1,0 +1,186 @@
+"""Interactive comparisons under load: a few drain tasks instead of a message each.
+
+A Celery message costs about 3 ms of CPU across the worker's parent (BRPOP,
+the acks_late bookkeeping, the pipe to the child), the child and Redis: more
+than the comparison itself. So the API does not publish one per comparison.
+It pushes the comparison's id onto a plain Redis list (``PENDING_KEY``), and
+publishes a *drain* task only when no drain will look at that list again. A
+drain (``worker.drain``) pops ids and runs each exactly as ``run_comparison``
+would, until the list is empty.
+
+The slots. At most ``slots`` drains exist at once (the worker's concurrency):
+each holds a member of the sorted set ``SLOTS_KEY`` (its token, the task's
+argument), scored by when it expires. A member means "a drain with this token
+is queued or running and will pop again before it exits". Members, not
+numbered keys: the script that takes a slot must also push the task's message,
+and Celery's body is base64 that Lua cannot write a slot number into; a token
+chosen by the caller goes in the message it builds and in the set alike.
+
+Three scripts, each atomic in Redis, make the protocol race-free:
+
+* ``publish``: push the id; drop expired members; if fewer than ``slots``
+  remain, add this token and push its drain message. Else push nothing: a
+  drain that holds a slot has not yet popped for the last time.
+* ``next``: pop the oldest id and refresh the token's expiry; or, if the list
+  is empty, remove the token in the same step. An id pushed before that step
+  is popped by it; one pushed after finds the slot free and publishes a drain.
+  There is no moment between "found nothing" and "released" for an id to land in.
+* ``hand_on``: a drain that ran its share (``drain_max_comparisons`` or
+  ``drain_max_s``) keeps its token and publishes its continuation. If batch
+  messages wait, it goes just behind the oldest one, on the batch queue: a
+  worker takes ``interactive`` before ``batch`` (kombu's "priority" order), so
+  a continuation on the interactive queue would take the child back at once
+  and a stream of interactive work would starve batches; this way the child
+  runs one batch item, then the drain resumes. With no batch waiting it goes
+  onto the interactive queue as usual.
+
+What a lost drain costs. A drain child killed (the hard time limit, OOM)
+leaves its token until it expires (``slot_ttl_s``: a little above the longest
+a drain can run, refreshed at every pop) and its ids on the list. Their rows
+are ``queued`` in PostgreSQL, the source of truth: the sweeper publishes them
+again (``run_comparison`` by id) after ``C3DSIM_STUCK_QUEUED_AFTER_S``, and
+the next drain to run pops the ids and finds them finished (a no-op claim).
+The same holds if Redis loses the list.
+"""
+
+from __future__ import annotations
+
+import uuid
+from typing import Final
+
+import redis
+import redis.asyncio
+
+from broker.queue import BATCH_QUEUE, DRAIN_TASK, INTERACTIVE_QUEUE, task_message
+
+# The ids of interactive comparisons waiting for a drain, oldest at the right.
+PENDING_KEY: Final = "c3dsim:interactive:pending"
+# The drains alive: token -> expiry (ms since the epoch, Redis's clock).
+SLOTS_KEY: Final = "c3dsim:drain:interactive:slots"
+
+# Redis's clock, not the callers': API and workers may run on other hosts.
+_NOW_MS: Final = """
+local clock = redis.call('TIME')
+local now = tonumber(clock[1]) * 1000 + math.floor(tonumber(clock[2]) / 1000)
+"""
+
+# KEYS: pending, slots, interactive queue. ARGV: comparison id, token, message, slots, ttl ms.
+# Returns 1 if it published a drain.
+_PUBLISH: Final = f"""
+redis.call('LPUSH', KEYS[1], ARGV[1])
+{_NOW_MS}
+redis.call('ZREMRANGEBYSCORE', KEYS[2], '-inf', now)
+if redis.call('ZCARD', KEYS[2]) >= tonumber(ARGV[4]) then
+    return 0
+end
+redis.call('ZADD', KEYS[2], now + tonumber(ARGV[5]), ARGV[2])
+redis.call('LPUSH', KEYS[3], ARGV[3])
+return 1
+"""
+
+# KEYS: pending, slots. ARGV: token, ttl ms. Returns the oldest id, or nil (slot released).
+_NEXT: Final = f"""
+local id = redis.call('RPOP', KEYS[1])
+if not id then
+    redis.call('ZREM', KEYS[2], ARGV[1])
+    return false
+end
+{_NOW_MS}
+-- Plain ZADD, not XX: a drain whose member expired (it waited long behind
+-- busy children) takes it back rather than run without one.
+redis.call('ZADD', KEYS[2], now + tonumber(ARGV[2]), ARGV[1])
+return id
+"""
+
+# KEYS: slots, interactive queue, batch queue. ARGV: token, message, ttl ms.
+# Returns the queue the continuation went to.
+_HAND_ON: Final = f"""
+{_NOW_MS}
+redis.call('ZADD', KEYS[1], now + tonumber(ARGV[3]), ARGV[1])
+-- kombu pops a queue from the right: oldest batch message, then ours, then the rest.
+local oldest = redis.call('RPOP', KEYS[3])
+if not oldest then
+    redis.call('LPUSH', KEYS[2], ARGV[2])
+    return KEYS[2]
+end
+redis.call('RPUSH', KEYS[3], ARGV[2])
+redis.call('RPUSH', KEYS[3], oldest)
+return KEYS[3]
+"""
+
+
+def drain_message(token: str) -> bytes:
+    """The drain task's Celery message for ``token`` (what ``send_task`` would push)."""
+    return task_message(DRAIN_TASK, [token], INTERACTIVE_QUEUE)
+
+
+def new_token() -> str:
+    return uuid.uuid4().hex
+
+
+async def publish_comparison_now(
+    client: redis.asyncio.Redis, comparison_id: uuid.UUID, *, slots: int, slot_ttl_s: float
+) -> bool:
+    """Queue an interactive comparison, from an event loop. Only after its row is committed.
+
+    Pushes the id, and a drain's message if no slot's drain will see it (whether
+    it did is returned). One round trip: EVALSHA (``register_script`` sends the
+    script's text only if Redis does not know it). Raises what redis raises
+    when Redis cannot be reached.
+    """
+    token = new_token()
+    published = await client.register_script(_PUBLISH)(
+        keys=[PENDING_KEY, SLOTS_KEY, INTERACTIVE_QUEUE],
+        args=[str(comparison_id), token, drain_message(token), slots, round(slot_ttl_s * 1000)],
+    )
+    return bool(published)
+
+
+def publish_comparison_sync(
+    client: redis.Redis, comparison_id: uuid.UUID | str, *, slots: int, slot_ttl_s: float
+) -> bool:
+    """``publish_comparison_now`` without an event loop (tests, tools)."""
+    token = new_token()
+    published = client.register_script(_PUBLISH)(
+        keys=[PENDING_KEY, SLOTS_KEY, INTERACTIVE_QUEUE],
+        args=[str(comparison_id), token, drain_message(token), slots, round(slot_ttl_s * 1000)],
+    )
+    return bool(published)
+
+
+class DrainSlot:
+    """The worker's side: one drain's token, and what it does with the queue."""
+
+    def __init__(self, client: redis.Redis, token: str, *, slot_ttl_s: float) -> None:
+        self._client = client
+        self._next = client.register_script(_NEXT)
+        self._hand_on = client.register_script(_HAND_ON)
+        self.token = token
+        self._ttl_ms = round(slot_ttl_s * 1000)
+
+    def next(self) -> str | None:
+        """The oldest pending id, the slot kept; or None, and the slot released."""
+        found = self._next(keys=[PENDING_KEY, SLOTS_KEY], args=[self.token, self._ttl_ms])
+        if found is None:
+            return None
+        return found.decode() if isinstance(found, bytes) else str(found)
+
+    def hand_on(self) -> str:
+        """Keep the slot and publish this drain's continuation; the queue it went to."""
+        queue = self._hand_on(
+            keys=[SLOTS_KEY, INTERACTIVE_QUEUE, BATCH_QUEUE],
+            args=[self.token, drain_message(self.token), self._ttl_ms],
+        )
+        return queue.decode() if isinstance(queue, bytes) else str(queue)
+
+
+__all__ = [
+    "DRAIN_TASK",
+    "PENDING_KEY",
+    "SLOTS_KEY",
+    "DrainSlot",
+    "drain_message",
+    "new_token",
+    "publish_comparison_now",
+    "publish_comparison_sync",
+]

@@ -1,0 +1,171 @@
+"""The drain protocol (``broker.drain``) on a real redis-server, step by step.
+
+The API's script and a drain's are each atomic in Redis, so the only
+interleavings are orders of whole steps: the tests drive those orders one by
+one (no sleeping, no threads) and check that every pushed id is popped, that
+no more drains than slots are published, and where a continuation goes.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import random
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import redis
+
+from broker.drain import (
+    PENDING_KEY,
+    SLOTS_KEY,
+    DrainSlot,
+    publish_comparison_sync,
+)
+from broker.queue import BATCH_QUEUE, DRAIN_TASK, INTERACTIVE_QUEUE, task_message
+from devstack.servers import free_port, start_redis
+
+TTL_S = 60.0
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[redis.Redis]:
+    handle = start_redis(tmp_path, port=free_port())
+    connection = redis.Redis.from_url(handle.url)
+    try:
+        yield connection
+    finally:
+        connection.close()
+        handle.stop()
+
+
+def _publish(client: redis.Redis, comparison_id: str, *, slots: int = 1) -> bool:
+    return publish_comparison_sync(client, comparison_id, slots=slots, slot_ttl_s=TTL_S)
+
+
+def _take_drain(client: redis.Redis, queue: str = INTERACTIVE_QUEUE) -> DrainSlot:
+    """The oldest drain message on ``queue``, as the worker would start it."""
+    raw = client.rpop(queue)
+    assert isinstance(raw, bytes), f"no message on {queue}"
+    message = json.loads(raw)
+    assert message["headers"]["task"] == DRAIN_TASK
+    (token,) = json.loads(base64.b64decode(message["body"]))[0]
+    return DrainSlot(client, token, slot_ttl_s=TTL_S)
+
+
+def _drain_all(slot: DrainSlot) -> list[str]:
+    popped = []
+    while (found := slot.next()) is not None:
+        popped.append(found)
+    return popped
+
+
+def test_an_id_committed_while_the_slot_is_held_is_popped_before_the_drain_lets_go(
+    client: redis.Redis,
+) -> None:
+    assert _publish(client, "a")
+    drain = _take_drain(client)
+    assert drain.next() == "a"
+    # The drain is running "a": its slot is held, so the API publishes nothing.
+    assert not _publish(client, "b")
+    assert client.llen(INTERACTIVE_QUEUE) == 0
+    # The drain's last look at the list still sees "b"; only the look after releases.
+    assert drain.next() == "b"
+    assert client.zscore(SLOTS_KEY, drain.token) is not None
+    assert drain.next() is None
+    assert client.zcard(SLOTS_KEY) == 0
+
+
+def test_an_id_committed_just_after_the_drain_found_nothing_gets_a_new_drain(
+    client: redis.Redis,
+) -> None:
+    assert _publish(client, "a")
+    drain = _take_drain(client)
+    assert drain.next() == "a"
+    assert drain.next() is None  # empty: released in the same step
+    # The API's script runs now: the slot is free, so it publishes a drain.
+    assert _publish(client, "b")
+    assert _drain_all(_take_drain(client)) == ["b"]
+
+
+def test_every_id_is_run_once_whatever_the_order_of_the_steps(client: redis.Redis) -> None:
+    """Random orders of API publishes and drain steps, three slots: nothing stranded."""
+    shuffle = random.Random(20261217)
+    slots = 3
+    for _ in range(30):
+        client.flushall()
+        to_publish = [str(uuid.uuid4()) for _ in range(shuffle.randint(1, 40))]
+        published: list[str] = []
+        drains: list[DrainSlot] = []
+        popped: list[str] = []
+        most_drains = 0
+        while to_publish or drains or client.llen(INTERACTIVE_QUEUE):
+            most_drains = max(most_drains, len(drains) + client.llen(INTERACTIVE_QUEUE))
+            step = shuffle.random()
+            if to_publish and step < 0.4:
+                published.append(to_publish.pop())
+                _publish(client, published[-1], slots=slots)
+            elif client.llen(INTERACTIVE_QUEUE) and step < 0.6:
+                drains.append(_take_drain(client))
+            elif drains:
+                drain = shuffle.choice(drains)
+                found = drain.next()
+                if found is None:
+                    drains.remove(drain)
+                else:
+                    popped.append(found)
+        assert sorted(popped) == sorted(published)
+        assert client.llen(PENDING_KEY) == 0 and client.zcard(SLOTS_KEY) == 0
+        assert most_drains <= slots
+
+
+def test_no_more_drains_than_slots_are_published(client: redis.Redis) -> None:
+    published = [_publish(client, str(i), slots=2) for i in range(5)]
+    assert published == [True, True, False, False, False]
+    assert client.llen(INTERACTIVE_QUEUE) == 2 and client.zcard(SLOTS_KEY) == 2
+    # Two drains between them run all five.
+    first, second = _take_drain(client), _take_drain(client)
+    assert sorted([*_drain_all(first), *_drain_all(second)]) == ["0", "1", "2", "3", "4"]
+
+
+def test_a_killed_drains_slot_is_free_again_once_it_expires(client: redis.Redis) -> None:
+    assert _publish(client, "a")
+    killed = _take_drain(client)
+    assert killed.next() == "a"
+    # Killed mid-run: its slot stays, so ids pushed now wait (the sweeper's, meanwhile).
+    assert not _publish(client, "b")
+    # Its expiry passes (Redis's clock is the judge: the score is set in the past).
+    client.zadd(SLOTS_KEY, {killed.token: 0})
+    assert _publish(client, "c")
+    assert _drain_all(_take_drain(client)) == ["b", "c"]
+
+
+def test_a_drain_hands_on_behind_the_oldest_batch_message_when_batches_wait(
+    client: redis.Redis,
+) -> None:
+    batch = [task_message("c3dsim.run_batch_item", [f"item-{i}"], BATCH_QUEUE) for i in range(3)]
+    for message in batch:
+        client.lpush(BATCH_QUEUE, message)
+    assert _publish(client, "a")
+    drain = _take_drain(client)
+    assert drain.hand_on() == BATCH_QUEUE
+    # What a worker pops next: the oldest batch item, then the drain, then the rest.
+    assert client.rpop(BATCH_QUEUE) == batch[0]
+    continuation = _take_drain(client, BATCH_QUEUE)
+    assert continuation.token == drain.token
+    assert [client.rpop(BATCH_QUEUE) for _ in range(2)] == batch[1:]
+    # It kept the slot: the API still publishes no second drain, and it runs "a".
+    assert not _publish(client, "b")
+    assert _drain_all(continuation) == ["a", "b"]
+
+
+def test_with_no_batch_waiting_a_drain_hands_on_to_the_interactive_queue(
+    client: redis.Redis,
+) -> None:
+    assert _publish(client, "a")
+    drain = _take_drain(client)
+    assert drain.hand_on() == INTERACTIVE_QUEUE
+    assert _take_drain(client).token == drain.token
+    assert client.llen(BATCH_QUEUE) == 0
