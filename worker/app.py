@@ -38,6 +38,11 @@ celery_app = make_celery(
 )
 celery_app.conf.update(
     worker_concurrency=settings.worker_concurrency,
+    # A child opens its services before it says it is up (_init_child: the
+    # compiled kernel, spm1d's matplotlib import): seconds of CPU, more on a
+    # busy machine than Celery's default wait of 4 s. A child replacing one
+    # killed at the hard time limit was then killed in turn, again and again.
+    worker_proc_alive_timeout=60.0,
     include=[
         "worker.comparisons",
         "worker.drain",

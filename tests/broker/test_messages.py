@@ -75,7 +75,8 @@ def test_the_message_built_directly_is_what_celery_would_push_for_the_same_compa
 
     client = redis.Redis.from_url(redis_url)
     client.lpush(
-        INTERACTIVE_QUEUE, task_message(RUN_COMPARISON_TASK, [str(comparison_id)], INTERACTIVE_QUEUE)
+        INTERACTIVE_QUEUE,
+        task_message(RUN_COMPARISON_TASK, [str(comparison_id)], INTERACTIVE_QUEUE),
     )
     client.close()
     by_api = _pushed(redis_url)
@@ -94,9 +95,7 @@ def test_the_drain_the_api_publishes_is_what_celery_would_push_for_that_task(
 ) -> None:
     async def push() -> None:
         client = redis.asyncio.Redis.from_url(redis_url)
-        published = await publish_comparison_now(
-            client, uuid.uuid4(), slots=1, slot_ttl_s=60.0
-        )
+        published = await publish_comparison_now(client, uuid.uuid4(), slots=1, slot_ttl_s=60.0)
         assert published, "no drain held the one slot"
         await client.aclose()
 
