@@ -20,6 +20,9 @@ x-c3dsim: &c3dsim
     C3DSIM_PUBLIC_URL: http://localhost:8000
     C3DSIM_UPLOAD_LIMIT_BYTES: "268435456"
     C3DSIM_WORKER_CONCURRENCY: "2"
+    # Drain tasks running interactive comparisons at once (broker.drain): the
+    # worker's --concurrency below, or the sum over workers when you add some.
+    C3DSIM_DRAIN_SLOTS: "2"
     C3DSIM_TASK_TIME_LIMIT_S: "300"
     C3DSIM_VISIBILITY_TIMEOUT_S: "3600"
     C3DSIM_BLOB_BACKEND: s3

@@ -84,6 +84,16 @@ def test_api_worker_and_migration_share_one_valid_environment(compose: dict) -> 
     assert settings.blob_backend == "s3"
 
 
+def test_the_drain_slots_are_the_workers_processes(compose: dict) -> None:
+    """Fewer slots leave processes idle under interactive load; more let
+    drains wait behind each other in the queue (broker.drain)."""
+    services = compose["services"]
+    settings = Settings.model_validate(services["api"]["environment"])
+    worker = services["worker"]["command"]
+    concurrency = int(worker[worker.index("--concurrency") + 1])
+    assert settings.drain_slots == settings.worker_concurrency == concurrency
+
+
 def test_blobs_go_to_the_bucket_createbucket_makes_with_minios_credentials(
     compose: dict,
 ) -> None:
