@@ -43,6 +43,7 @@ from prometheus_client.core import (
 from prometheus_client.registry import Collector
 from sqlalchemy import Connection, Engine, Table, func, select
 
+from broker.drain import PENDING_KEY
 from broker.queue import QUEUES
 from broker.transport import Channel
 
@@ -104,6 +105,9 @@ def queue_keys(queue: str) -> list[str]:
 class QueueDepths:
     waiting: dict[str, int]  # per queue: messages no worker has taken yet
     unacked: int  # taken by a worker, not yet acknowledged (acks_late: running or prefetched)
+    # Interactive comparisons waiting for a drain (broker.drain): under load most
+    # of the interactive work waits there, not as messages.
+    pending_interactive: int = 0
 
 
 def read_queue_depths(client: redis.Redis, queues: Sequence[str] = QUEUES) -> QueueDepths:
@@ -116,13 +120,16 @@ def read_queue_depths(client: redis.Redis, queues: Sequence[str] = QUEUES) -> Qu
             for key in queue_keys(queue):
                 pipe.llen(key)
         pipe.hlen(Channel.unacked_key)
+        pipe.llen(PENDING_KEY)
         answers = pipe.execute()
     per_queue = len(Channel.priority_steps)
     waiting = {
         queue: sum(int(n) for n in answers[i * per_queue : (i + 1) * per_queue])
         for i, queue in enumerate(queues)
     }
-    return QueueDepths(waiting=waiting, unacked=int(answers[-1]))
+    return QueueDepths(
+        waiting=waiting, unacked=int(answers[-2]), pending_interactive=int(answers[-1])
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,7 +226,12 @@ def queue_families(depths: QueueDepths) -> list[Metric]:
         "Messages taken by a worker and not yet acknowledged (running or prefetched tasks).",
         value=depths.unacked,
     )
-    return [waiting, unacked]
+    pending = GaugeMetricFamily(
+        "c3dsim_interactive_pending",
+        "Interactive comparisons waiting for a drain task to run them (not counted as messages).",
+        value=depths.pending_interactive,
+    )
+    return [waiting, unacked, pending]
 
 
 def comparison_families(counts: ComparisonCounts) -> list[Metric]:

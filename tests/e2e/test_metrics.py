@@ -178,6 +178,8 @@ def test_metrics_expose_requests_queues_and_comparisons_and_move_when_jobs_run(
                 ),
                 "the queued comparison is counted in the interactive queue",
             )
+            # The message is its drain's; the comparison itself waits for that drain.
+            assert scrape(anonymous_api).value("c3dsim_interactive_pending") == 1
             # kombu keeps a list per priority step ("interactive\x06\x169" here);
             # the depth is their sum. A task for no comparison is dropped by the worker.
             control.send_task(
@@ -202,6 +204,7 @@ def test_metrics_expose_requests_queues_and_comparisons_and_move_when_jobs_run(
         ),
         "the worker drains the queue again",
     )
+    assert scrape(anonymous_api).value("c3dsim_interactive_pending") == 0
 
     after = scrape(anonymous_api)
     # Requests: exactly those this test made, per method, route template and status.
