@@ -45,13 +45,19 @@ The same holds if Redis loses the list.
 
 from __future__ import annotations
 
+import logging
+import time
 import uuid
+from collections.abc import Callable
 from typing import Final
 
 import redis
 import redis.asyncio
+from celery.exceptions import SoftTimeLimitExceeded
 
 from broker.queue import BATCH_QUEUE, DRAIN_TASK, INTERACTIVE_QUEUE, task_message
+
+log = logging.getLogger("c3dsim.worker.drain")
 
 # The ids of interactive comparisons waiting for a drain, oldest at the right.
 PENDING_KEY: Final = "c3dsim:interactive:pending"
@@ -174,11 +180,58 @@ class DrainSlot:
         return queue.decode() if isinstance(queue, bytes) else str(queue)
 
 
+def drain(
+    slot: DrainSlot,
+    run: Callable[[uuid.UUID], object],
+    *,
+    max_comparisons: int,
+    max_s: float,
+) -> str:
+    """A drain task's body: ``run`` each pending id until none is left or the share is
+    run (``max_comparisons``, or ``max_s`` since it began), then hand on; its outcome.
+
+    ``run`` is the per-id task's body: it records a comparison's own failure
+    before raising. A soft time limit (``SoftTimeLimitExceeded``, from the
+    comparison that overran) ends the drain after a hand-on, so the rest run in
+    a fresh task with fresh limits; any other exception is logged and the next
+    id runs, as the next per-id message would.
+    """
+    began = time.monotonic()
+    ran = 0
+    outcome = "drained"
+    while True:
+        if ran >= max_comparisons or time.monotonic() - began >= max_s:
+            outcome = f"handed on to {slot.hand_on()}"
+            break
+        pending = slot.next()
+        if pending is None:
+            break
+        ran += 1
+        try:
+            comparison_id = uuid.UUID(pending)
+        except ValueError:
+            log.error("a pending id that is not a comparison id", extra={"pending": pending})
+            continue
+        try:
+            run(comparison_id)
+        except SoftTimeLimitExceeded:
+            # This comparison is failed already; the hard limit is seconds away.
+            outcome = f"time limit; handed on to {slot.hand_on()}"
+            break
+        except Exception:
+            # The comparison recorded its own failure, or (the database down)
+            # stays queued or running for the sweeper. The next one may well run.
+            log.exception("a comparison raised in a drain", extra={"comparison_id": pending})
+    log.info("drain ended", extra={"ran": ran, "outcome": outcome})
+    return outcome
+
+
 __all__ = [
     "DRAIN_TASK",
     "PENDING_KEY",
     "SLOTS_KEY",
     "DrainSlot",
+    "drain",
     "drain_message",
     "new_token",
     "publish_comparison_now",

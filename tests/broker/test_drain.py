@@ -1,4 +1,4 @@
-"""The drain protocol (``broker.drain``) on a real redis-server, step by step.
+"""The drain protocol (``broker.drain``) on a real redis-server, step by step, and its loop.
 
 The API's script and a drain's are each atomic in Redis, so the only
 interleavings are orders of whole steps: the tests drive those orders one by
@@ -12,16 +12,18 @@ import base64
 import json
 import random
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 import redis
+from celery.exceptions import SoftTimeLimitExceeded
 
 from broker.drain import (
     PENDING_KEY,
     SLOTS_KEY,
     DrainSlot,
+    drain,
     publish_comparison_sync,
 )
 from broker.queue import BATCH_QUEUE, DRAIN_TASK, INTERACTIVE_QUEUE, task_message
@@ -169,3 +171,62 @@ def test_with_no_batch_waiting_a_drain_hands_on_to_the_interactive_queue(
     assert drain.hand_on() == INTERACTIVE_QUEUE
     assert _take_drain(client).token == drain.token
     assert client.llen(BATCH_QUEUE) == 0
+
+
+def _runner(ran: list[uuid.UUID], overruns: set[uuid.UUID]) -> Callable[[uuid.UUID], None]:
+    """A stand-in for the per-id task's body: notes the id, or overruns its soft limit."""
+
+    def run(comparison_id: uuid.UUID) -> None:
+        ran.append(comparison_id)
+        if comparison_id in overruns:
+            raise SoftTimeLimitExceeded()
+
+    return run
+
+
+def test_a_drain_runs_its_share_then_hands_on_and_the_continuation_runs_the_rest(
+    client: redis.Redis,
+) -> None:
+    ids = [uuid.uuid4() for _ in range(7)]
+    for comparison_id in ids:
+        _publish(client, str(comparison_id))
+    ran: list[uuid.UUID] = []
+    first = _take_drain(client)
+    run = _runner(ran, set())
+    assert drain(first, run, max_comparisons=3, max_s=60.0) == "handed on to interactive"
+    assert ran == ids[:3]
+    assert drain(_take_drain(client), run, max_comparisons=3, max_s=60.0).startswith("handed on")
+    assert drain(_take_drain(client), run, max_comparisons=3, max_s=60.0) == "drained"
+    assert ran == ids  # oldest first, each once
+    assert client.zcard(SLOTS_KEY) == 0 and client.llen(INTERACTIVE_QUEUE) == 0
+
+
+def test_a_soft_time_limit_ends_the_drain_after_that_comparison_and_the_rest_run_on(
+    client: redis.Redis,
+) -> None:
+    ids = [uuid.uuid4() for _ in range(4)]
+    for comparison_id in ids:
+        _publish(client, str(comparison_id))
+    ran: list[uuid.UUID] = []
+    run = _runner(ran, {ids[1]})
+    outcome = drain(_take_drain(client), run, max_comparisons=16, max_s=60.0)
+    assert outcome == "time limit; handed on to interactive"
+    assert ran == ids[:2]  # nothing more in the task whose limit fired
+    # A fresh task (fresh limits), the same slot, takes the rest.
+    assert drain(_take_drain(client), run, max_comparisons=16, max_s=60.0) == "drained"
+    assert ran == ids
+
+
+def test_a_comparison_that_raises_does_not_stop_the_drain(client: redis.Redis) -> None:
+    ids = [uuid.uuid4() for _ in range(3)]
+    for comparison_id in ids:
+        _publish(client, str(comparison_id))
+    ran: list[uuid.UUID] = []
+
+    def run(comparison_id: uuid.UUID) -> None:
+        ran.append(comparison_id)
+        if comparison_id == ids[0]:
+            raise RuntimeError("an internal error, recorded by the run itself")
+
+    assert drain(_take_drain(client), run, max_comparisons=16, max_s=60.0) == "drained"
+    assert ran == ids
