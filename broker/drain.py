@@ -134,24 +134,31 @@ async def publish_comparison_now(
     script's text only if Redis does not know it). Raises what redis raises
     when Redis cannot be reached.
     """
-    token = new_token()
-    published = await client.register_script(_PUBLISH)(
-        keys=[PENDING_KEY, SLOTS_KEY, INTERACTIVE_QUEUE],
-        args=[str(comparison_id), token, drain_message(token), slots, round(slot_ttl_s * 1000)],
-    )
-    return bool(published)
+    keys, args = _publish_call(comparison_id, slots, slot_ttl_s)
+    return bool(await client.register_script(_PUBLISH)(keys=keys, args=args))
 
 
 def publish_comparison_sync(
     client: redis.Redis, comparison_id: uuid.UUID | str, *, slots: int, slot_ttl_s: float
 ) -> bool:
     """``publish_comparison_now`` without an event loop (tests, tools)."""
+    keys, args = _publish_call(comparison_id, slots, slot_ttl_s)
+    return bool(client.register_script(_PUBLISH)(keys=keys, args=args))
+
+
+def _publish_call(
+    comparison_id: uuid.UUID | str, slots: int, slot_ttl_s: float
+) -> tuple[list[str], list[str | bytes | int]]:
+    """The publish script's keys and arguments, with a fresh token for the drain it may start."""
     token = new_token()
-    published = client.register_script(_PUBLISH)(
-        keys=[PENDING_KEY, SLOTS_KEY, INTERACTIVE_QUEUE],
-        args=[str(comparison_id), token, drain_message(token), slots, round(slot_ttl_s * 1000)],
-    )
-    return bool(published)
+    args: list[str | bytes | int] = [
+        str(comparison_id),
+        token,
+        drain_message(token),
+        slots,
+        round(slot_ttl_s * 1000),
+    ]
+    return [PENDING_KEY, SLOTS_KEY, INTERACTIVE_QUEUE], args
 
 
 class DrainSlot:
