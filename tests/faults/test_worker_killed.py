@@ -4,8 +4,9 @@ The comparison is caught mid-run honestly: the test holds a lock on
 ``comparison_results``, so the task claims the row (``running``, committed),
 computes, and then waits to write its result. The whole worker is killed
 there; its message stays unacknowledged in Redis (for the visibility timeout),
-so only the sweeper can bring the comparison back: past the task time limit
-it puts the row back to ``queued`` and publishes it again.
+so only the sweeper can bring the comparison back: past the longest run it
+puts the row back to ``queued`` and publishes it again (or a message it
+published earlier, while the row was still queued, claims the overdue row).
 """
 
 from __future__ import annotations
@@ -65,7 +66,15 @@ def test_a_comparison_whose_worker_is_killed_succeeds_exactly_once_on_a_new_work
         assert marker_rows == (markers, markers) and markers
         (attempts,) = sql(stack, "SELECT attempts FROM comparisons WHERE id = %s", comparison_id)[0]
         assert attempts == 2  # the killed run and the one that finished
-        recovered = stack.wait_for_log(
-            "worker", lambda r: r.get("msg") == "sweep" and r.get("recovered") == 1
+        # The new worker ran it: the killed one never finished it. Which message it ran
+        # is not asserted: the sweeper's, published once the row is overdue, or one the
+        # sweeper published while the row was still queued (a loaded machine's slow
+        # worker start lets STUCK_QUEUED_AFTER_S pass first), which claims the row
+        # once it has been running longer than any run may.
+        finished = stack.wait_for_log(
+            "worker",
+            lambda r: (
+                r.get("msg") == "comparison finished" and r.get("comparison_id") == comparison_id
+            ),
         )
-        assert recovered, "the new worker's sweeper did not recover the comparison"
+        assert [r.get("status") for r in finished] == ["succeeded"], finished
