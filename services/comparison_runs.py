@@ -34,7 +34,6 @@ from services.indicators import NothingToCompare
 from services.options import parse_options
 from services.recording_cache import RecordingCache
 from services.results.curves import curves_key
-from services.results.model import ComparisonResult
 from services.storage.blobs import BlobStore
 from services.webhooks.events import enqueue_comparison_deliveries
 
@@ -109,9 +108,8 @@ def run_comparison(
         analysed = pipeline.analyse_with_curves(reference, candidate, parse_options(claim.options))
         duration_ms = (time.perf_counter() - started) * 1000.0
         _store_curves(blobs, comparison_id, analysed)
-        result = analysed.result
         with session_factory() as session, session.begin():
-            deliveries = _write_result(session, comparison_id, result, duration_ms, public_url)
+            deliveries = _write_result(session, comparison_id, analysed, duration_ms, public_url)
     except NothingToCompare as exc:
         return RunOutcome(
             ComparisonStatus.FAILED,
@@ -157,31 +155,26 @@ def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, analysed: pipeline
     # yet stored; a crash in between leaves a blob the rerun overwrites.
     curves = analysed.curves
     if curves is not None and not curves.empty:
-        key = curves_key(comparison_id, analysed.result.algorithm_version)
+        key = curves_key(comparison_id, ALGORITHM_VERSION)
         blobs.put_bytes(key, curves.to_bytes())
 
 
 def _write_result(
     session: Session,
     comparison_id: uuid.UUID,
-    result: ComparisonResult,
+    analysed: pipeline.Analysis,
     duration_ms: float,
     public_url: str | None,
 ) -> int:
     """The result and the status ``succeeded``, one statement; the deliveries it enqueued."""
-    pooled = transitions.Pooled(
-        pearson=result.indicators.pearson,
-        mse=result.indicators.mse,
-        rmse=result.indicators.rmse,
-        coverage=result.coverage,
-        frames_compared=result.frames_compared,
-        markers_compared=result.markers_compared,
-    )
+    # Neither reads the result's model: the frame-by-frame result is written from its
+    # document, never validated here (``services.results.document``).
+    pooled = transitions.Pooled(**analysed.headline()._asdict())
     row = {
         "result_id": uuid.uuid4(),
         "comparison_id": comparison_id,
         "algorithm_version": ALGORITHM_VERSION,
-        "result": result.to_json().decode(),
+        "result": analysed.to_json().decode(),
         **pooled.columns(),
         "ezc3d_version": _ezc3d_version(),
         "numpy_version": np.__version__,

@@ -23,7 +23,10 @@ _CODES = {reason: reason.value for reason in Reason}
 
 
 def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
-    """``indicators``, ``per_axis``, ``per_marker``, ``undefined`` and ``mirror``, JSON-ready."""
+    """``indicators``, ``per_axis``, ``per_marker``, ``undefined`` and ``mirror``, JSON-ready.
+
+    Each object's keys in its model's order (``services.results.document``).
+    """
     m = len(found.per_marker)
     width = 4 * m + 4
     flat = significant(found.table)
@@ -57,6 +60,9 @@ def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
         undefined = marker.undefined
         per_marker.append(
             {
+                # In MarkerResult's field order: the document is written as it is.
+                "label": marker.label,
+                "frames": marker.samples,
                 "pearson": pearson[i],
                 "mse": mse[i],
                 "rmse": rmse[i],
@@ -64,8 +70,6 @@ def indicator_sections(found: WaveformIndicators) -> dict[str, Any]:
                 "rmse_pct_rom": pct[i],
                 "cmc": cmc[i],
                 "linear_fit": {"a1": a1[i], "a0": a0[i], "r2": r2[i]},
-                "label": marker.label,
-                "frames": marker.samples,
                 "per_axis": {
                     "pearson": ax_r,
                     "mse": ax_mse,

@@ -84,7 +84,8 @@ from services.indicators.kernel import MarkerSums, marker_sums
 from services.indicators.matching import MarkerPairs, pair_markers
 from services.options import ComparisonOptionsV2, CycleOptions
 from services.results.curves import STROKE_COLUMNS, Curves
-from services.results.model import ComparisonResult
+from services.results.document import document_json
+from services.results.model import ComparisonResult, Headline
 from services.results.rounding import significant, significant_one, significant_within
 
 # paper-1: the paper's indicators only. c3dsim-2: the options-driven analysis,
@@ -104,12 +105,57 @@ ALGORITHM_VERSION: Final = "c3dsim-6"
 _PAPER_OPTIONS: Final = ComparisonOptionsV2()
 
 
-@dataclass(frozen=True, slots=True, eq=False)
 class Analysis:
-    """A comparison's result and its curves (None when it has none to store)."""
+    """A comparison's result and its curves (None when it has none to store).
 
-    result: ComparisonResult
-    curves: Curves | None
+    The frame-by-frame comparison keeps its result as the document it assembled
+    (``services.results.document``): ``to_json`` writes that as it is, and
+    ``result`` validates it into the model on first use. So a worker that only
+    stores the result never builds the model, and every other reader gets it.
+    """
+
+    __slots__ = ("_document", "_result", "curves")
+
+    def __init__(
+        self,
+        curves: Curves | None,
+        *,
+        result: ComparisonResult | None = None,
+        document: dict[str, Any] | None = None,
+    ) -> None:
+        if (result is None) == (document is None):
+            raise ValueError("an analysis holds a result or a document, one of them")
+        self.curves = curves
+        self._result = result
+        self._document = document
+
+    @property
+    def result(self) -> ComparisonResult:
+        if self._result is None:
+            assert self._document is not None
+            self._result = ComparisonResult.model_validate(self._document)
+        return self._result
+
+    def to_json(self) -> bytes:
+        """The result's stored JSON: the bytes ``result.to_json()`` gives."""
+        if self._document is not None:
+            return document_json(self._document)
+        return self.result.to_json()
+
+    def headline(self) -> Headline:
+        """The result's pooled figures, read without building the model."""
+        document = self._document
+        if document is None:
+            return self.result.headline()
+        pooled = document["indicators"]
+        return Headline(
+            pearson=pooled["pearson"],
+            mse=pooled["mse"],
+            rmse=pooled["rmse"],
+            coverage=document["coverage"],
+            frames_compared=document["frames_compared"],
+            markers_compared=document["markers_compared"],
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,7 +210,7 @@ def analyse_with_curves(
         candidate, cand_points = _without_model_points(candidate)
         model_points = {"reference": ref_points, "candidate": cand_points}
     if is_paper(options, reference, candidate):
-        return Analysis(_paper(reference, candidate, options, model_points, as_read), None)
+        return Analysis(None, document=_paper(reference, candidate, options, model_points, as_read))
 
     ref = _prepare(reference, options, "reference", None)
     cand = _prepare(candidate, options, "candidate", reference.rate_hz)
@@ -297,7 +343,7 @@ def analyse_with_curves(
             **as_read,
         }
     )
-    return Analysis(result, curves)
+    return Analysis(curves, result=result)
 
 
 def _without_model_points(recording: Recording) -> tuple[Recording, int]:
@@ -373,8 +419,9 @@ def _paper(
     options: ComparisonOptionsV2,
     model_points: dict[str, int] | None,
     as_read: dict[str, dict[str, Any]],
-) -> ComparisonResult:
-    """The paper's frame-by-frame comparison: the kernel over the recordings' own arrays.
+) -> dict[str, Any]:
+    """The paper's frame-by-frame comparison, its result's document: the kernel over the
+    recordings' own arrays.
 
     ``as_read``: the ``reference`` and ``candidate`` facts of the recordings as read.
     """
@@ -398,17 +445,17 @@ def _paper(
         frames=n,
     )
     warnings += _progression_warning(progressed)
-    return ComparisonResult.model_validate(
-        {
-            **fields,
-            "warnings": warnings,
-            "options": options,
-            "alignment": {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}},
-            "model_points_set_aside": model_points,
-            "progression": _rounded(progressed.to_dict()),
-            **as_read,
-        }
-    )
+    # The result's document (``services.results.document``): every nested object's
+    # keys in its model's order, every value in its JSON form.
+    return {
+        **fields,
+        "warnings": warnings,
+        "options": options,
+        "alignment": {"time": {"mode": "none", "frames": n}, "space": {"mode": "none"}},
+        "model_points_set_aside": model_points,
+        "progression": _rounded(progressed.to_dict()),
+        **as_read,
+    }
 
 
 def _progression_warning(found: progression.Progression) -> list[str]:

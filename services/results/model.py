@@ -23,7 +23,7 @@ model for the report and the CLI.
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated, Any, Final, Generic, Literal, TypeVar
+from typing import Annotated, Any, Final, Generic, Literal, NamedTuple, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -616,6 +616,17 @@ class CurvesInfo(_Model):
     spm_statistic: bool = Field(default=False, description="each marker's SPM statistic curve")
 
 
+class Headline(NamedTuple):
+    """A result's pooled figures: what the database copies beside it, to list and sort by."""
+
+    pearson: Num
+    mse: Num
+    rmse: Num
+    coverage: float
+    frames_compared: int
+    markers_compared: int
+
+
 class ComparisonResult(_Model):
     """A comparison's result, schema 2: what the API serves and ``c3dsim compare --json`` prints."""
 
@@ -661,6 +672,16 @@ class ComparisonResult(_Model):
     curves: CurvesInfo | None = Field(
         default=None, description="null: this comparison stored no curves"
     )
+
+    def headline(self) -> Headline:
+        return Headline(
+            pearson=self.indicators.pearson,
+            mse=self.indicators.mse,
+            rmse=self.indicators.rmse,
+            coverage=self.coverage,
+            frames_compared=self.frames_compared,
+            markers_compared=self.markers_compared,
+        )
 
     def to_json(self) -> bytes:
         """The compact JSON that is stored and served (no NaN: nulls carry the reasons)."""
