@@ -156,15 +156,53 @@ class Level(NamedTuple):
         }
 
 
+class _Levels:
+    """The table's columns as ``Level``s, made on first use: the result's assembly reads
+    the table itself (``services.analysis.assemble``), so most comparisons never need them."""
+
+    __slots__ = ("_built", "_table", "markers")
+
+    def __init__(self, table: np.ndarray, markers: int) -> None:
+        self._table = table
+        self._built: list[Level] | None = None
+        self.markers = markers
+
+    def __getitem__(self, column: int) -> Level:
+        if self._built is None:
+            self._built = _levels_of(self._table)
+        return self._built[column]
+
+
+def _levels_of(table: np.ndarray) -> list[Level]:
+    # Each level's row of Python numbers, None where undefined: one conversion and one
+    # search for the undefined entries for the whole table, not one per indicator.
+    by_level: list[list[float | None]] = table.T.tolist()
+    bad = ~np.isfinite(table)
+    if bad.any():
+        levels_bad, keys_bad = np.nonzero(bad.T)
+        for i, k in zip(levels_bad.tolist(), keys_bad.tolist(), strict=True):
+            by_level[i][k] = None
+    return [Level(*row) for row in by_level]
+
+
 # NamedTuples, not dataclasses, for the per-marker entries: one per marker, on the hot path.
 class MarkerWaveform(NamedTuple):
     """One marker: its indicators over its 3 axes, and per axis."""
 
     label: str
     samples: int  # counted samples (g, f) of this marker
-    indicators: Level
-    per_axis: tuple[Level, Level, Level]  # x, y, z
     undefined: Mapping[str, Reason]  # "cmc", "per_axis.y.cmc"... -> reason
+    column: int  # j, the marker's column in the input
+    levels: _Levels  # the table's, shared by every marker of one result
+
+    @property
+    def indicators(self) -> Level:
+        return self.levels[3 * self.levels.markers + self.column]
+
+    @property
+    def per_axis(self) -> tuple[Level, Level, Level]:  # x, y, z
+        j = 3 * self.column
+        return (self.levels[j], self.levels[j + 1], self.levels[j + 2])
 
     def to_dict(self) -> dict[str, Any]:
         entry: dict[str, Any] = {"label": self.label, **self.indicators.to_dict()}
@@ -201,8 +239,6 @@ class MirrorCheck(NamedTuple):
 class WaveformIndicators:
     """The indicators of the module docstring at every level; ``to_dict`` is the JSON form."""
 
-    pooled: Level
-    per_axis: tuple[Level, Level, Level]  # x, y, z, over every marker
     per_marker: tuple[MarkerWaveform, ...]  # input column order
     mirror: MirrorCheck
     samples: int  # counted (g, f, m) samples
@@ -211,6 +247,16 @@ class WaveformIndicators:
     # (9, 4M + 4): the indicators of ``Level`` (rows, in its order) at every level
     # (columns, laid out as below), NaN where undefined: for vectorised rounding.
     table: np.ndarray
+    levels: _Levels  # the table's columns as Levels
+
+    @property
+    def pooled(self) -> Level:
+        return self.levels[4 * self.levels.markers + 3]
+
+    @property
+    def per_axis(self) -> tuple[Level, Level, Level]:  # x, y, z, over every marker
+        p = 4 * self.levels.markers
+        return (self.levels[p], self.levels[p + 1], self.levels[p + 2])
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready; ``json.dumps(..., allow_nan=False)`` accepts it."""
@@ -414,15 +460,8 @@ def indicators_from_sums(
         (np.stack((r, mse, rmse, mae, pct)), _averaged(means, w, np.isfinite(means)))
     )
     bad = ~np.isfinite(table)
-    # Each level's row of Python numbers, None where undefined: one conversion and one
-    # search for the undefined entries for the whole table, not one per indicator.
-    by_level: list[list[float | None]] = table.T.tolist()
     broken = bad.any(axis=0)
-    if broken.any():
-        levels_bad, keys_bad = np.nonzero(bad.T)
-        for i, k in zip(levels_bad.tolist(), keys_bad.tolist(), strict=True):
-            by_level[i][k] = None
-    levels = [Level(*row) for row in by_level]
+    levels = _Levels(table, m)
     marker_broken = (broken[: 3 * m].reshape(m, 3).any(axis=1) | broken[3 * m : 4 * m]).tolist()
     # Built only when something is undefined: a comparison of moving markers has no reason
     # to explain, and a reason is looked up per undefined entry, not per indicator.
@@ -445,27 +484,27 @@ def indicators_from_sums(
         MarkerWaveform(
             label=str(label),
             samples=samples_of[j],
-            indicators=levels[3 * m + j],
-            per_axis=(levels[3 * j], levels[3 * j + 1], levels[3 * j + 2]),
             undefined=explain.marker(j) if explain is not None and marker_broken[j] else _DEFINED,
+            column=j,
+            levels=levels,
         )
         for j, label in enumerate(labels)
     )
-    mirror = _mirror(c, w, levels[4 * m + 3].pearson)
+    pooled_r = float(table[0, 4 * m + 3])
+    mirror = _mirror(c, w, pooled_r if math.isfinite(pooled_r) else None)
     undefined = explain.pooled() if explain is not None and broken[4 * m :].any() else {}
     if mirror.pearson is None and "pooled.pearson" in undefined:
         reason = undefined["pooled.pearson"]
         undefined["mirror.pearson"] = reason
         undefined |= {f"mirror.reflected.{name}": reason for name in AXES}
     return WaveformIndicators(
-        pooled=levels[4 * m + 3],
-        per_axis=(levels[4 * m], levels[4 * m + 1], levels[4 * m + 2]),
         per_marker=per_marker,
         mirror=mirror,
         samples=int(c.counts.sum()),
         cmc_undefined_channels=int(((w > 0)[:, None] & ~np.isfinite(cmc_ch)).sum()),
         undefined=MappingProxyType(undefined) if undefined else _DEFINED,
         table=table,
+        levels=levels,
     )
 
 
