@@ -10,6 +10,7 @@ real pairs and on generated recordings with every kind of undefined value.
 from __future__ import annotations
 
 import csv
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -21,11 +22,12 @@ from hypothesis import strategies as st
 
 from services.analysis import pipeline
 from services.c3d import read_c3d
-from services.c3d.recording import FileInfo, Recording, SetAsidePoint
+from services.c3d.recording import Recording, SetAsidePoint
 from services.indicators import NothingToCompare
 from services.options import parse_options
 from services.results.document import document_json
 from services.results.model import ComparisonResult
+from tests.analysis.test_measures import recording
 from tests.conftest import CORPUS
 
 # Options that keep the comparison frame by frame (``pipeline.is_paper``).
@@ -87,16 +89,8 @@ def test_the_corpus_pairs_give_the_models_bytes() -> None:
 
 
 def _recording(positions: np.ndarray, labels: list[str], aside: tuple[str, ...]) -> Recording:
-    return Recording(
-        positions_mm=positions,
-        labels=tuple(labels),
-        match_keys=tuple(label.casefold() for label in labels),
-        rate_hz=100.0,
-        first_frame=1,
-        units="mm",
-        set_aside=tuple(SetAsidePoint(label, "angle") for label in aside),
-        info=FileInfo(processor="intel", storage="float"),
-    )
+    found = recording(positions, labels)
+    return dataclasses.replace(found, set_aside=tuple(SetAsidePoint(a, "angle") for a in aside))
 
 
 @st.composite
