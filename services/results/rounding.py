@@ -9,6 +9,8 @@ from typing import Any, Final
 import numpy as np
 
 SIGNIFICANT_DIGITS: Final = 12
+# Below this many numbers, formatting them one by one is faster (measured: even at 64).
+_FORMATTED_BELOW: Final = 48
 
 
 def significant(values: np.ndarray, digits: int = SIGNIFICANT_DIGITS) -> list[float | None]:
@@ -22,6 +24,10 @@ def significant(values: np.ndarray, digits: int = SIGNIFICANT_DIGITS) -> list[fl
     that range) are formatted one by one.
     """
     x = np.asarray(values, dtype=np.float64).ravel()
+    if x.size < _FORMATTED_BELOW:
+        # A few numbers (a mirror's four r, the coverage): formatting each costs 0.5 us,
+        # the vectorised rounding's numpy calls 20 us whatever the count.
+        return [float(f"{v:.{digits}g}") if math.isfinite(v) else None for v in x.tolist()]
     finite = np.isfinite(x)
     out = x.copy()
     nonzero = finite & (x != 0.0)

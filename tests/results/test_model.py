@@ -90,6 +90,10 @@ def test_significant_is_decimal_rounding_to_12_digits() -> None:
     rounded = significant(values)
     assert rounded == [float(f"{v:.12g}") for v in values]
     assert significant(np.array([np.nan, np.inf, -np.inf, 2.5])) == [None, None, None, 2.5]
+    # Every length, below and above the one where it stops formatting each number.
+    for n in range(1, 70):
+        chunk = values[n : 2 * n]
+        assert significant(chunk) == [float(f"{v:.12g}") for v in chunk]
 
 
 @pytest.mark.parametrize(
