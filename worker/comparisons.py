@@ -1,6 +1,7 @@
 """The task that computes one comparison: ``c3dsim.run_comparison(comparison_id)``.
 
-``run_one`` is its body, which the drain (``worker.drain``) runs for each id it pops.
+``run_one`` is its body, which the drain (``worker.drain``) runs for each id it pops
+(without the announcement, which the drain's next step in Redis makes).
 """
 
 from __future__ import annotations
@@ -27,11 +28,15 @@ def _run(comparison_id: str) -> str:
             # Retrying cannot fix a malformed message.
             log.error("task message with an invalid comparison id")
             return "rejected"
-        return run_one(parsed)
+        return run_one(parsed, announce=True)
 
 
-def run_one(comparison_id: uuid.UUID) -> str:
+def run_one(comparison_id: uuid.UUID, *, announce: bool) -> str:
     """Run the comparison, announce it, send its webhooks; its final status.
+
+    ``announce=False`` leaves the announcement to the caller, once this
+    returns or raises: a drain makes it in the script call that pops its next
+    id, one round trip to Redis instead of two (``broker.drain``).
 
     Idempotent: ``run_comparison`` claims the row first and upserts its result.
     Raises what ``run_comparison`` raises (the comparison already recorded
@@ -55,7 +60,8 @@ def run_one(comparison_id: uuid.UUID) -> str:
             log.error("task message for a comparison that does not exist")
             return "rejected"
         finally:
-            _announce(services, comparison_id)
+            if announce:
+                _announce(services, comparison_id)
         status = outcome.status
         # Only when this run enqueued some: a task per comparison otherwise
         # doubles the worker's load. Deliveries enqueued by a run that raised

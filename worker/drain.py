@@ -6,7 +6,9 @@ per-id task's body and the settings. The loop: pop an id, run it exactly as
 ``c3dsim.run_comparison`` would (``worker.comparisons.run_one``), again,
 until the list is empty (the slot is then released in the same step), or
 until it ran its share, when it hands on to a continuation and returns so that
-the child can take a batch item in between.
+the child can take a batch item in between. Each comparison is announced to
+``Prefer: wait`` requests by the step after it (the pop, the release or the
+hand-on: one round trip), not by ``run_one``.
 
 Time limits, per comparison: the drain starts comparisons only during its
 first ``drain_max_s``, and its limits are the task's plus that much, so each
@@ -19,6 +21,8 @@ slot held until it expires: the sweeper's (``broker.drain`` says how).
 
 from __future__ import annotations
 
+import functools
+
 from broker.drain import DrainSlot, drain
 from broker.queue import DRAIN_TASK, soft_time_limit
 from worker.app import celery_app, settings, worker_services
@@ -29,7 +33,7 @@ def _drain(token: str) -> str:
     slot = DrainSlot(worker_services().redis, token, slot_ttl_s=settings.drain_slot_ttl_s)
     return drain(
         slot,
-        run_one,
+        functools.partial(run_one, announce=False),
         max_comparisons=settings.drain_max_comparisons,
         max_s=settings.drain_max_s,
     )
