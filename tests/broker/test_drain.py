@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import json
 import random
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,7 +27,13 @@ from broker.drain import (
     drain,
     publish_comparison_sync,
 )
-from broker.queue import BATCH_QUEUE, DRAIN_TASK, INTERACTIVE_QUEUE, task_message
+from broker.queue import (
+    BATCH_QUEUE,
+    DRAIN_TASK,
+    FINISHED_CHANNEL,
+    INTERACTIVE_QUEUE,
+    task_message,
+)
 from devstack.servers import free_port, start_redis
 
 TTL_S = 60.0
@@ -230,3 +237,179 @@ def test_a_comparison_that_raises_does_not_stop_the_drain(client: redis.Redis) -
 
     assert drain(_take_drain(client), run, max_comparisons=16, max_s=60.0) == "drained"
     assert ran == ids
+
+
+# The announcements: what a ``Prefer: wait`` request's listener hears of a drain.
+
+
+# A liveness bound, generous: an announcement is on its way when it is awaited.
+_LIVENESS_S = 10.0
+
+
+@pytest.fixture
+def heard(client: redis.Redis) -> Iterator[redis.client.PubSub]:
+    """A subscriber on the channel the API listens to, subscribed before anything runs."""
+    pubsub = client.pubsub()
+    pubsub.subscribe(FINISHED_CHANNEL)
+    # Confirmed: every announcement from now on reaches it (as the API's listener waits).
+    confirmed = pubsub.get_message(timeout=_LIVENESS_S)
+    assert confirmed is not None and confirmed["type"] == "subscribe", confirmed
+    try:
+        yield pubsub
+    finally:
+        pubsub.close()
+
+
+def _next_heard(pubsub: redis.client.PubSub) -> str:
+    deadline = time.monotonic() + _LIVENESS_S
+    while (left := deadline - time.monotonic()) > 0:
+        message = pubsub.get_message(timeout=left)
+        if message is not None and message["type"] == "message":
+            data = message["data"]
+            return data.decode() if isinstance(data, bytes) else str(data)
+    raise AssertionError("no announcement")
+
+
+def _all_heard(client: redis.Redis, pubsub: redis.client.PubSub) -> list[str]:
+    """Everything announced so far: read up to an end mark published now, behind it."""
+    client.publish(FINISHED_CHANNEL, "end")
+    found = []
+    while (announced := _next_heard(pubsub)) != "end":
+        found.append(announced)
+    return found
+
+
+def _announcing_runner(
+    client: redis.Redis, pubsub: redis.client.PubSub, ran: list[tuple[uuid.UUID, list[str]]]
+) -> Callable[[uuid.UUID], None]:
+    """Notes each id it runs with what was announced since the previous one ran.
+
+    Noted, not asserted here: the drain logs a run's exception and goes on.
+    """
+
+    def run(comparison_id: uuid.UUID) -> None:
+        ran.append((comparison_id, _all_heard(client, pubsub)))
+
+    return run
+
+
+def _announced_just_before_each(ids: list[uuid.UUID]) -> list[tuple[uuid.UUID, list[str]]]:
+    """What a drain running ``ids`` in order must have announced before each one ran."""
+    return [(comparison_id, [str(i) for i in ids[:k][-1:]]) for k, comparison_id in enumerate(ids)]
+
+
+def _queue(client: redis.Redis, count: int) -> list[uuid.UUID]:
+    ids = [uuid.uuid4() for _ in range(count)]
+    for comparison_id in ids:
+        _publish(client, str(comparison_id))
+    return ids
+
+
+def test_each_comparison_a_drain_ran_is_announced_once_before_the_next_runs_and_the_last_on_release(
+    client: redis.Redis, heard: redis.client.PubSub
+) -> None:
+    ids = _queue(client, 5)
+    ran: list[tuple[uuid.UUID, list[str]]] = []
+    run = _announcing_runner(client, heard, ran)
+    assert drain(_take_drain(client), run, max_comparisons=16, max_s=60.0) == "drained"
+    assert ran == _announced_just_before_each(ids)
+    # The last one, by the pop that found the list empty and released the slot.
+    assert _all_heard(client, heard) == [str(ids[-1])]
+    assert client.zcard(SLOTS_KEY) == 0
+
+
+def test_the_comparison_before_a_hand_on_is_announced_by_it(
+    client: redis.Redis, heard: redis.client.PubSub
+) -> None:
+    ids = _queue(client, 5)
+    ran: list[tuple[uuid.UUID, list[str]]] = []
+    run = _announcing_runner(client, heard, ran)
+    first = _take_drain(client)
+    assert drain(first, run, max_comparisons=3, max_s=60.0) == "handed on to interactive"
+    assert ran == _announced_just_before_each(ids[:3])
+    assert _all_heard(client, heard) == [str(ids[2])]
+    # The continuation has nothing of the first drain's to announce: it starts afresh.
+    ran.clear()
+    assert drain(_take_drain(client), run, max_comparisons=3, max_s=60.0) == "drained"
+    assert ran == _announced_just_before_each(ids[3:])
+    assert _all_heard(client, heard) == [str(ids[4])]
+
+
+def test_a_comparison_that_overran_its_soft_limit_is_announced_by_the_hand_on(
+    client: redis.Redis, heard: redis.client.PubSub
+) -> None:
+    ids = _queue(client, 4)
+    announced: list[str] = []
+
+    def run(comparison_id: uuid.UUID) -> None:
+        announced.extend(_all_heard(client, heard))
+        if comparison_id == ids[1]:
+            raise SoftTimeLimitExceeded()
+
+    outcome = drain(_take_drain(client), run, max_comparisons=16, max_s=60.0)
+    assert outcome == "time limit; handed on to interactive"
+    assert announced == [str(ids[0])]
+    assert _all_heard(client, heard) == [str(ids[1])]
+
+
+def test_a_comparison_that_raised_is_announced_by_the_next_pop(
+    client: redis.Redis, heard: redis.client.PubSub
+) -> None:
+    ids = _queue(client, 3)
+    announced: list[str] = []
+
+    def run(comparison_id: uuid.UUID) -> None:
+        announced.extend(_all_heard(client, heard))
+        if comparison_id == ids[0]:
+            raise RuntimeError("an internal error, recorded by the run itself")
+
+    assert drain(_take_drain(client), run, max_comparisons=16, max_s=60.0) == "drained"
+    announced.extend(_all_heard(client, heard))
+    assert announced == [str(i) for i in ids]
+
+
+def test_a_drain_stopped_by_an_exception_not_a_comparisons_still_announces_that_comparison(
+    client: redis.Redis, heard: redis.client.PubSub
+) -> None:
+    ids = _queue(client, 3)
+
+    def run(comparison_id: uuid.UUID) -> None:
+        if comparison_id == ids[1]:
+            raise SystemExit("the worker is shutting down")
+
+    with pytest.raises(SystemExit):
+        drain(_take_drain(client), run, max_comparisons=16, max_s=60.0)
+    assert _all_heard(client, heard) == [str(ids[0]), str(ids[1])]
+
+
+def test_a_drain_costs_one_round_trip_to_redis_per_comparison_and_publishes_nothing_itself(
+    client: redis.Redis,
+) -> None:
+    # The scripts known to Redis already, so that no call is answered NOSCRIPT and sent again.
+    _queue(client, 1)
+    drain(_take_drain(client), lambda _: None, max_comparisons=16, max_s=60.0)
+    _queue(client, 1)
+    _take_drain(client).hand_on()
+    client.delete(PENDING_KEY, SLOTS_KEY, INTERACTIVE_QUEUE)
+
+    ids = _queue(client, 7)
+    slot = _take_drain(client)
+    with client.monitor() as monitor:  # type: ignore[no-untyped-call]
+        client.echo("begin")
+        assert drain(slot, lambda _: None, max_comparisons=4, max_s=60.0).startswith("handed")
+        assert drain(_take_drain(client), lambda _: None, max_comparisons=4, max_s=60.0) == (
+            "drained"
+        )
+        client.echo("end")
+        commands: list[tuple[str, str]] = []
+        while not (command := monitor.next_command())["command"].startswith("ECHO begin"):
+            pass
+        while not (command := monitor.next_command())["command"].startswith("ECHO end"):
+            commands.append((command["client_type"], command["command"]))
+    from_the_client = [text.split()[0].upper() for kind, text in commands if kind != "lua"]
+    # The test's own RPOP of the continuation's message aside: four pops and the
+    # hand-on, then three pops and the empty one that released the slot.
+    assert from_the_client == ["EVALSHA"] * 5 + ["RPOP"] + ["EVALSHA"] * 4
+    published = [text.split()[2] for kind, text in commands if text.startswith("PUBLISH ")]
+    assert published == [str(i) for i in ids]
+    assert all(kind == "lua" for kind, text in commands if text.startswith("PUBLISH "))
