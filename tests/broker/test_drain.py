@@ -3,7 +3,9 @@
 The API's script and a drain's are each atomic in Redis, so the only
 interleavings are orders of whole steps: the tests drive those orders one by
 one (no sleeping, no threads) and check that every pushed id is popped, that
-no more drains than slots are published, and where a continuation goes.
+no more drains than slots are published, and where a continuation goes. Then
+what a subscriber on the API's channel hears of a drain's comparisons, and
+what the drain sends Redis (MONITOR) for them.
 """
 
 from __future__ import annotations
