@@ -415,3 +415,18 @@ def test_a_drain_costs_one_round_trip_to_redis_per_comparison_and_publishes_noth
     published = [text.split()[2] for kind, text in commands if text.startswith("PUBLISH ")]
     assert published == [str(i) for i in ids]
     assert all(kind == "lua" for kind, text in commands if text.startswith("PUBLISH "))
+
+
+def test_the_comparison_that_ran_past_the_drains_time_share_is_announced_by_the_hand_on(
+    client: redis.Redis, heard: redis.client.PubSub
+) -> None:
+    ids = _queue(client, 3)
+    max_s = 0.05
+
+    def run(comparison_id: uuid.UUID) -> None:
+        time.sleep(max_s)  # past the share: the drain hands on after this one
+
+    outcome = drain(_take_drain(client), run, max_comparisons=16, max_s=max_s)
+    assert outcome == "handed on to interactive"
+    assert _all_heard(client, heard) == [str(ids[0])]
+    assert client.llen(PENDING_KEY) == 2
