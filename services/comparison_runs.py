@@ -2,13 +2,16 @@
 
 Safe to run twice, and to rerun after a crash at any point. It claims the row
 (queued or running -> running) in one committed statement, computes outside
-any transaction, then writes the result in one transaction, keyed by
+any transaction, then writes the result and the status atomically (one
+statement, or one transaction), the result keyed by
 ``(comparison_id, algorithm_version)`` (its marker rows are a view of it).
 A comparison that already succeeded (or failed) is returned untouched.
 
 Speed matters here (a worker runs dozens per second), so the statements are
 SQL text sent through the session's psycopg connection, prepared: one round
-trip to claim (autocommit), one statement to write the result and the status.
+trip to claim (autocommit), and one to write the result and the status
+(autocommit too) unless someone listens for the event; then the result, the
+status and the webhook deliveries are one transaction.
 """
 
 from __future__ import annotations
@@ -51,12 +54,36 @@ _RESULT_COLUMNS: Final = (
     "result", "pearson", "mse", "rmse", "coverage", "frames_compared", "markers_compared",
     "ezc3d_version", "numpy_version", "duration_ms", "computed_at",
 )  # fmt: skip
-_UPSERT_RESULT: Final = f"""
-INSERT INTO comparison_results (id, comparison_id, algorithm_version, {", ".join(_RESULT_COLUMNS)})
-VALUES (%(result_id)s, %(comparison_id)s, %(algorithm_version)s, %(result)s::json,
-    {", ".join(f"%({name})s" for name in _RESULT_COLUMNS[1:])})
+_ON_CONFLICT: Final = f"""
 ON CONFLICT (comparison_id, algorithm_version) DO UPDATE
 SET {", ".join(f"{name} = EXCLUDED.{name}" for name in _RESULT_COLUMNS)}
+"""
+_INSERT_INTO: Final = (
+    f"INSERT INTO comparison_results (id, comparison_id, algorithm_version, "
+    f"{', '.join(_RESULT_COLUMNS)})"
+)
+_UPSERT_RESULT: Final = f"""
+{_INSERT_INTO}
+VALUES (%(result_id)s, %(comparison_id)s, %(algorithm_version)s, %(result)s::json,
+    {", ".join(f"%({name})s" for name in _RESULT_COLUMNS[1:])})
+{_ON_CONFLICT}
+"""
+# The same upsert, of the row ``transitions.succeed_unheard`` updated (none if
+# it updated none). Typed: a SELECT's parameters get no type from the columns
+# they go to (a str or a None would be text), as a VALUES list's do.
+_RESULT_TYPES: Final = {
+    "result": "json", "pearson": "float8", "mse": "float8", "rmse": "float8",
+    "coverage": "float8", "frames_compared": "int4", "markers_compared": "int4",
+    "ezc3d_version": "text", "numpy_version": "text", "duration_ms": "float8",
+    "computed_at": "timestamptz",
+}  # fmt: skip
+assert tuple(_RESULT_TYPES) == _RESULT_COLUMNS
+_UPSERT_RESULT_OF_FINISHED: Final = f"""
+{_INSERT_INTO}
+SELECT %(result_id)s::uuid, finished.id, %(algorithm_version)s::text,
+    {", ".join(f"%({name})s::{kind}" for name, kind in _RESULT_TYPES.items())}
+FROM finished
+{_ON_CONFLICT}
 """
 
 
@@ -108,8 +135,14 @@ def run_comparison(
         analysed = pipeline.analyse_with_curves(reference, candidate, parse_options(claim.options))
         duration_ms = (time.perf_counter() - started) * 1000.0
         _store_curves(blobs, comparison_id, analysed)
-        with session_factory() as session, session.begin():
-            deliveries = _write_result(session, comparison_id, analysed, duration_ms, public_url)
+        deliveries = _write_result(
+            session_factory,
+            single_statements,
+            comparison_id,
+            analysed,
+            duration_ms,
+            public_url,
+        )
     except NothingToCompare as exc:
         return RunOutcome(
             ComparisonStatus.FAILED,
@@ -160,13 +193,19 @@ def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, analysed: pipeline
 
 
 def _write_result(
-    session: Session,
+    session_factory: Callable[[], Session],
+    single_statements: Callable[[], Session] | None,
     comparison_id: uuid.UUID,
     analysed: pipeline.Analysis,
     duration_ms: float,
     public_url: str | None,
 ) -> int:
-    """The result and the status ``succeeded``, one statement; the deliveries it enqueued."""
+    """The result and the status ``succeeded``, together; the deliveries it enqueued.
+
+    Nobody listening (most runs): one statement, autocommit with
+    ``single_statements``. Else (or the comparison deleted meanwhile) one
+    transaction: the result, the status and the deliveries of the event.
+    """
     # Neither reads the result's model: the frame-by-frame result is written from its
     # document, never validated here (``services.results.document``).
     pooled = transitions.Pooled(**analysed.headline()._asdict())
@@ -181,19 +220,31 @@ def _write_result(
         "duration_ms": duration_ms,
         "computed_at": utcnow(),
     }
-    finished = transitions.succeed(
-        session,
-        comparison_id,
-        algorithm_version=ALGORITHM_VERSION,
-        pooled=pooled,
-        along_with=(_UPSERT_RESULT, row),
-    )
-    if not finished.listened:
-        return 0
-    # In the same transaction as the status: the event cannot be lost.
-    return enqueue_comparison_deliveries(
-        session=session, comparison_id=comparison_id, public_url=public_url
-    )
+    # With autocommit, begin() and its commit send nothing: psycopg has no transaction open.
+    with (single_statements or session_factory)() as session, session.begin():
+        if transitions.succeed_unheard(
+            session,
+            comparison_id,
+            algorithm_version=ALGORITHM_VERSION,
+            pooled=pooled,
+            then=(_UPSERT_RESULT_OF_FINISHED, row),
+        ):
+            return 0
+    # Someone listens (or the row is gone): the status and its deliveries in one
+    # transaction, so that the event cannot be lost. The guarded statement wrote nothing.
+    with session_factory() as session, session.begin():
+        finished = transitions.succeed(
+            session,
+            comparison_id,
+            algorithm_version=ALGORITHM_VERSION,
+            pooled=pooled,
+            along_with=(_UPSERT_RESULT, row),
+        )
+        if not finished.listened:
+            return 0
+        return enqueue_comparison_deliveries(
+            session=session, comparison_id=comparison_id, public_url=public_url
+        )
 
 
 def _record_failure(

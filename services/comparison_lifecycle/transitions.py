@@ -161,15 +161,17 @@ c.callback_url IS NOT NULL OR EXISTS (
         AND e.event_types @> ARRAY[%(event)s]::text[]
 )
 """
-_SUCCEED: Final = f"""
+_SUCCEEDED_SET: Final = f"""
 UPDATE comparisons AS c
 SET status = '{ComparisonStatus.SUCCEEDED}', finished_at = %(now)s,
     algorithm_version = %(algorithm_version)s, error_code = NULL, error_message = NULL,
     pearson = %(pearson)s, mse = %(mse)s, rmse = %(rmse)s, coverage = %(coverage)s,
     frames_compared = %(frames_compared)s, markers_compared = %(markers_compared)s
 WHERE c.id = %(comparison_id)s
-RETURNING {_LISTENED_SQL}
 """
+_SUCCEED: Final = f"{_SUCCEEDED_SET} RETURNING {_LISTENED_SQL}"
+# The same UPDATE, guarded by "nobody listens": see ``succeed_unheard``.
+_SUCCEED_UNHEARD: Final = f"{_SUCCEEDED_SET} AND NOT ({_LISTENED_SQL}) RETURNING c.id"
 
 
 def succeed(
@@ -189,13 +191,7 @@ def succeed(
     apart from this one's) run in the same statement, as a ``WITH``: the run
     writes its result and this status in one round trip.
     """
-    params: dict[str, Any] = {
-        "comparison_id": comparison_id,
-        "now": utcnow(),
-        "algorithm_version": algorithm_version,
-        **pooled.columns(),
-        "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
-    }
+    params = _succeeded_params(comparison_id, algorithm_version, pooled)
     sql = _SUCCEED
     if along_with is not None:
         before, its_params = along_with
@@ -204,6 +200,57 @@ def succeed(
     row = _driver(session).execute(sql, params, prepare=True).fetchone()
     # No row: the comparison was deleted meanwhile (its results with it).
     return Finished(listened=bool(row is not None and row[0]))
+
+
+def _succeeded_params(
+    comparison_id: uuid.UUID, algorithm_version: str, pooled: Pooled
+) -> dict[str, Any]:
+    return {
+        "comparison_id": comparison_id,
+        "now": utcnow(),
+        "algorithm_version": algorithm_version,
+        **pooled.columns(),
+        "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
+    }
+
+
+def succeed_unheard(
+    session: Session,
+    comparison_id: uuid.UUID,
+    *,
+    algorithm_version: str,
+    pooled: Pooled,
+    then: tuple[str, dict[str, Any]],
+) -> bool:
+    """-> succeeded if nobody listens for the event; whether it did.
+
+    The common case of ``succeed`` in one statement, which an autocommit
+    session sends as one round trip: no transaction around it, because
+    without a listener there are no deliveries to enqueue beside it. False
+    (nothing written) when a callback_url or an active endpoint subscribed to
+    ``comparison.succeeded`` exists, or the comparison was deleted: then call
+    ``succeed`` in a transaction and enqueue the deliveries in it.
+
+    No weaker than ``succeed``: the listener condition is the same, read in
+    the same statement as the UPDATE, on its snapshot; a subscription
+    committed before that snapshot stops this statement, and the transaction
+    that follows reads it again on a later one. (Under READ COMMITTED a
+    concurrent update of the row makes PostgreSQL recheck the guard on the
+    row's newest version, the subscriptions still on the statement's snapshot.)
+
+    ``then``: a data-modifying statement (SQL and its parameters, named apart
+    from this one's, or equal to them) run in the same statement, as a
+    ``WITH``, reading the updated row's id as ``finished.id``: the run writes
+    its result only together with this status (``SELECT ... FROM finished``).
+    """
+    params = _succeeded_params(comparison_id, algorithm_version, pooled)
+    after, its_params = then
+    sql = (
+        f"WITH finished AS ({_SUCCEED_UNHEARD}), then_write AS ({after}) "
+        "SELECT count(*) FROM finished"
+    )
+    row = _driver(session).execute(sql, params | its_params, prepare=True).fetchone()
+    return bool(row is not None and row[0])
 
 
 _FAIL: Final = f"""
