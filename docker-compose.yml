@@ -25,6 +25,10 @@ x-c3dsim: &c3dsim
     C3DSIM_DRAIN_SLOTS: "2"
     C3DSIM_TASK_TIME_LIMIT_S: "300"
     C3DSIM_VISIBILITY_TIMEOUT_S: "3600"
+    # A comparison run's own commits do not wait for PostgreSQL's WAL flush (a
+    # crash of PostgreSQL may lose the last fraction of a second of them; the
+    # sweeper reruns those). "false": every commit waits, as all others do.
+    C3DSIM_RUN_ASYNCHRONOUS_COMMIT: "true"
     C3DSIM_BLOB_BACKEND: s3
     C3DSIM_S3_BUCKET: c3dsim
     C3DSIM_S3_ENDPOINT_URL: http://minio:9000

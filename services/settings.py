@@ -74,6 +74,15 @@ class Settings(BaseSettings):
         default=30.0, gt=0, validation_alias="C3DSIM_STUCK_QUEUED_AFTER_S"
     )
     max_attempts: int = Field(default=3, gt=0, validation_alias="C3DSIM_MAX_ATTEMPTS")
+    # A comparison run's own writes (its claim, its result and status, its
+    # failure) committed without waiting for the WAL flush (PostgreSQL's
+    # synchronous_commit = off, on the worker's run connections only): should
+    # PostgreSQL itself crash, the last fraction of a second of them may be
+    # lost, and the sweeper runs those comparisons again to the same result.
+    # Off: every commit waits for the disk, as everything else's always does.
+    run_asynchronous_commit: bool = Field(
+        default=True, validation_alias="C3DSIM_RUN_ASYNCHRONOUS_COMMIT"
+    )
     idempotency_ttl_s: int = Field(
         default=24 * 3600, gt=0, validation_alias="C3DSIM_IDEMPOTENCY_TTL_S"
     )

@@ -58,6 +58,13 @@ class WorkerServices:
     engine: Engine
     session_factory: sessionmaker[Session]
     single_statements: sessionmaker[Session]  # autocommit: for one-statement steps (the claim)
+    # A comparison run's own writes only (worker.comparisons.run_one): on their
+    # own engine, asynchronous commit unless C3DSIM_RUN_ASYNCHRONOUS_COMMIT is
+    # off (services.comparison_runs says why they may be). Everything else
+    # (batches, webhook deliveries) commits on the engine above, synchronously.
+    run_engine: Engine
+    run_sessions: sessionmaker[Session]
+    run_single_statements: sessionmaker[Session]
     blobs: BlobStore
     recordings: RecordingCache  # the arrays this child read lately, for its next runs
     redis: redis.Redis  # for announcing finished comparisons
@@ -67,7 +74,6 @@ _services: WorkerServices | None = None
 
 
 def _open() -> WorkerServices:
-    assert settings.database_url is not None and settings.redis_url is not None
     # The compiled indicators kernel, loaded before the first task and chosen for
     # this process (until then the kernel runs on numpy: the same bits, 14x the
     # time). Here, not only in _init_child: a non-forking pool never sends
@@ -79,12 +85,30 @@ def _open() -> WorkerServices:
     # spm1d imports matplotlib (~1.3-2.5 s of CPU): paid here, once per process, not
     # in the first comparison that asks for spm.
     log.info("spm1d warmed up", extra={"spm_warm_up_s": round(spm.warm_up(), 3)})
+    return open_services(settings)
+
+
+def open_services(settings: Settings) -> WorkerServices:
+    """The engines, blob store, recording cache and Redis client of a worker process.
+
+    Connections are opened on first use: a child that only runs comparisons
+    holds one, on the run engine.
+    """
+    assert settings.database_url is not None and settings.redis_url is not None
     # A child runs one task at a time: one connection, and one spare.
     engine = make_engine(settings.database_url, pool_size=1, max_overflow=1)
+    run_engine = (
+        make_engine(settings.database_url, asynchronous_commit=True, pool_size=1, max_overflow=1)
+        if settings.run_asynchronous_commit
+        else engine
+    )
     return WorkerServices(
         engine=engine,
         session_factory=make_session_factory(engine),
         single_statements=make_session_factory(engine, autocommit=True),
+        run_engine=run_engine,
+        run_sessions=make_session_factory(run_engine),
+        run_single_statements=make_session_factory(run_engine, autocommit=True),
         blobs=make_blob_store(settings),
         recordings=RecordingCache(),
         redis=redis.Redis.from_url(
@@ -120,6 +144,7 @@ def _init_child(**_: Any) -> None:
 def _shutdown_child(**_: Any) -> None:
     if _services is not None:
         _services.engine.dispose()
+        _services.run_engine.dispose()
         _services.redis.close()
 
 

@@ -47,8 +47,9 @@ def run_one(comparison_id: uuid.UUID, *, announce: bool) -> str:
         began = time.perf_counter()
         try:
             outcome = run_comparison(
-                session_factory=services.session_factory,
-                single_statements=services.single_statements,
+                # The run's own writes: asynchronous commit (WorkerServices.run_engine).
+                session_factory=services.run_sessions,
+                single_statements=services.run_single_statements,
                 recordings=services.recordings,
                 blobs=services.blobs,
                 comparison_id=comparison_id,

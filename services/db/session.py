@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import select
 from typing import Any
 
 import orjson
 from psycopg.types.json import set_json_dumps, set_json_loads
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, make_url
 from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -27,10 +28,17 @@ set_json_dumps(_dumps)
 set_json_loads(orjson.loads)
 
 
-def make_engine(url: str, **options: Any) -> Engine:
+def make_engine(url: str, *, asynchronous_commit: bool = False, **options: Any) -> Engine:
     """An engine for ``url`` (``postgresql://`` or ``postgresql+psycopg://``).
 
     ``options`` go to ``create_engine`` as they are.
+
+    ``asynchronous_commit``: its connections run with ``synchronous_commit =
+    off`` (set when they connect: no statement of their own), so a COMMIT
+    returns before its WAL reaches the disk. Only for writes that are safe to
+    lose in a crash of PostgreSQL itself (the last fraction of a second of
+    them, never a corrupt database): a comparison run's, which the sweeper
+    runs again to the same result (``services.comparison_runs``).
 
     A connection dropped by a database restart is replaced on checkout instead
     of failing the request or task that drew it. Not by SQLAlchemy's
@@ -39,10 +47,31 @@ def make_engine(url: str, **options: Any) -> Engine:
     idle connection has nothing to read unless the server closed it (EOF) or
     said it is shutting down, so a readable socket means a dead connection.
     """
-    engine = create_engine(to_sqlalchemy_url(url), **options)
+    url = to_sqlalchemy_url(url)
+    if asynchronous_commit:
+        options = _with_server_option(url, "synchronous_commit=off", options)
+    engine = create_engine(url, **options)
     if not options.get("pool_pre_ping"):
         event.listen(engine, "checkout", _refuse_dead_connection)
     return engine
+
+
+def _with_server_option(url: str, setting: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` whose connect_args add ``-c setting`` to libpq's ``options``.
+
+    Added to what the connection would have had otherwise (connect_args', the
+    URL's ``?options=``, or PGOPTIONS, in libpq's order): a value given here
+    replaces theirs.
+    """
+    connect_args = dict(options.get("connect_args") or {})
+    given = connect_args.get("options")
+    if given is None:
+        in_url = make_url(url).query.get("options")
+        given = " ".join(in_url) if isinstance(in_url, tuple) else in_url
+    if given is None:
+        given = os.environ.get("PGOPTIONS")
+    connect_args["options"] = f"{given} -c {setting}" if given else f"-c {setting}"
+    return options | {"connect_args": connect_args}
 
 
 def _refuse_dead_connection(dbapi_connection: Any, record: Any, proxy: Any) -> None:
