@@ -11,8 +11,11 @@ accepted; it means exactly the paper (no resampling, every point kept).
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from typing import Annotated, Any, Final, Literal
 
+import orjson
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -277,8 +280,49 @@ CURRENT_SCHEMA_VERSION = 2
 
 
 def parse_options(raw: dict[str, Any] | None) -> ComparisonOptionsV2:
-    """Options of either schema as schema 2; raises ``InvalidOptions`` naming the bad fields."""
+    """Options of either schema as schema 2; raises ``InvalidOptions`` naming the bad fields.
+
+    Equal options give the same object, parsed once (a worker parses every
+    run's stored options, nearly always the same few): the model is frozen and
+    nothing mutates its dicts and lists, so it is shared; do not mutate them.
+    Invalid options are parsed (and raise) every time.
+    """
     raw = {} if raw is None else raw
+    try:
+        key = orjson.dumps(raw, option=orjson.OPT_SORT_KEYS)
+    except TypeError:  # not JSON (a non-str key, a foreign type): parsed, not kept
+        return _parse_options(raw)
+    with _PARSED_LOCK:
+        found = _PARSED.get(key)
+        if found is not None:
+            _PARSED.move_to_end(key)
+    # Equal as well as written alike: NaN and infinity are written null, as None
+    # is, and a tuple as a list is.
+    if found is not None and found[0] == raw:
+        return found[1]
+    parsed = _parse_options(raw)
+    # Kept only if the key reads back as these very options (never with a NaN or
+    # a tuple in them): a later hit is then options equal to these.
+    kept = orjson.loads(key)
+    if kept == raw:
+        with _PARSED_LOCK:
+            _PARSED[key] = (kept, parsed)
+            _PARSED.move_to_end(key)
+            while len(_PARSED) > _PARSED_MAX:
+                _PARSED.popitem(last=False)
+    return parsed
+
+
+# parse_options' memory: canonical JSON of the raw options (keys sorted; True,
+# 1 and 1.0 written apart) -> (a copy of them, as JSON reads them back, and
+# their model), least recently used first. Bounded: options with a thousand
+# labels mapped are tens of KB.
+_PARSED: Final[OrderedDict[bytes, tuple[dict[str, Any], ComparisonOptionsV2]]] = OrderedDict()
+_PARSED_MAX: Final = 64
+_PARSED_LOCK: Final = threading.Lock()  # the API parses in a thread pool
+
+
+def _parse_options(raw: dict[str, Any]) -> ComparisonOptionsV2:
     try:
         if _is_v1(raw):
             ComparisonOptionsV1.model_validate(raw)
