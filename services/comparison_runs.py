@@ -16,16 +16,19 @@ status and the webhook deliveries are one transaction.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Final
+from typing import Final, TypeAlias
 
 import numpy as np
+from sqlalchemy import Connection
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
@@ -87,6 +90,11 @@ FROM finished
 """
 
 
+# Autocommit connections (the worker's: a session around one statement costs
+# more CPU than the statement) or sessions, for the run's one-statement steps.
+SingleStatements: TypeAlias = Callable[[], AbstractContextManager[Connection | Session]]
+
+
 @dataclass(frozen=True, slots=True)
 class RunOutcome:
     status: ComparisonStatus  # the comparison's final status: succeeded or failed
@@ -99,14 +107,15 @@ def run_comparison(
     blobs: BlobStore,
     comparison_id: uuid.UUID,
     public_url: str | None = None,
-    single_statements: Callable[[], Session] | None = None,
+    single_statements: SingleStatements | None = None,
     recordings: RecordingCache | None = None,
     running_stale_after_s: float = 0.0,
 ) -> RunOutcome:
     """Run the comparison; the outcome holds its final status (``succeeded`` or ``failed``).
 
-    ``single_statements``, if given, makes autocommit sessions: the claim is one
-    statement, and then costs no BEGIN and COMMIT round trips. ``recordings``,
+    ``single_statements``, if given, makes autocommit connections (or
+    sessions): the claim and, nobody listening, the success are one statement
+    each, and then cost no BEGIN and COMMIT round trips. ``recordings``,
     if given, keeps the arrays read for the next runs (a worker's, for its life).
     ``running_stale_after_s``: a comparison already running is run again only
     once it has been running this long (a worker passes its task time limit).
@@ -116,13 +125,10 @@ def run_comparison(
     with its traceback and raised again. Raises ``ComparisonNotFound`` for an
     unknown id.
     """
-    # With autocommit, begin() and its commit send nothing: psycopg has no transaction open.
-    with (single_statements or session_factory)() as session, session.begin():
-        claim = transitions.claim(
-            session, comparison_id, running_stale_after_s=running_stale_after_s
-        )
+    with _one_statement(session_factory, single_statements) as on:
+        claim = transitions.claim(on, comparison_id, running_stale_after_s=running_stale_after_s)
         if claim is None:
-            status = transitions.status_of(session, comparison_id)
+            status = transitions.status_of(on, comparison_id)
             if status is None:
                 raise ComparisonNotFound(comparison_id)
             return RunOutcome(status)
@@ -177,6 +183,26 @@ def run_comparison(
     return RunOutcome(ComparisonStatus.SUCCEEDED, deliveries)
 
 
+@contextlib.contextmanager
+def _one_statement(
+    session_factory: Callable[[], Session], single_statements: SingleStatements | None
+) -> Iterator[transitions.SessionOrConnection]:
+    """Where a step of one statement runs: ``single_statements``' (autocommit), else a
+    transaction of ``session_factory``'s."""
+    if single_statements is None:
+        with session_factory() as session, session.begin():
+            yield session
+        return
+    with single_statements() as on:
+        if isinstance(on, Session):
+            # With autocommit, begin() and its commit send nothing: psycopg has
+            # no transaction open.
+            with on.begin():
+                yield on
+        else:
+            yield on
+
+
 def _database_unavailable(exc: Exception) -> bool:
     if isinstance(exc, OperationalError | InterfaceError):
         return True
@@ -194,7 +220,7 @@ def _store_curves(blobs: BlobStore, comparison_id: uuid.UUID, analysed: pipeline
 
 def _write_result(
     session_factory: Callable[[], Session],
-    single_statements: Callable[[], Session] | None,
+    single_statements: SingleStatements | None,
     comparison_id: uuid.UUID,
     analysed: pipeline.Analysis,
     duration_ms: float,
@@ -220,10 +246,9 @@ def _write_result(
         "duration_ms": duration_ms,
         "computed_at": utcnow(),
     }
-    # With autocommit, begin() and its commit send nothing: psycopg has no transaction open.
-    with (single_statements or session_factory)() as session, session.begin():
+    with _one_statement(session_factory, single_statements) as on:
         if transitions.succeed_unheard(
-            session,
+            on,
             comparison_id,
             algorithm_version=ALGORITHM_VERSION,
             pooled=pooled,

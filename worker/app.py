@@ -9,16 +9,17 @@ app has no result backend.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import redis
 from celery.signals import setup_logging, worker_process_init, worker_process_shutdown
-from sqlalchemy import Engine
+from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from broker.queue import make_celery
-from services.db.session import make_engine, make_session_factory
+from services.db.session import make_autocommit_connections, make_engine, make_session_factory
 from services.logs import configure_logging
 from services.recording_cache import RecordingCache
 from services.settings import Settings, get_settings
@@ -64,7 +65,7 @@ class WorkerServices:
     # (batches, webhook deliveries) commits on the engine above, synchronously.
     run_engine: Engine
     run_sessions: sessionmaker[Session]
-    run_single_statements: sessionmaker[Session]
+    run_single_statements: Callable[[], Connection]  # autocommit connections
     blobs: BlobStore
     recordings: RecordingCache  # the arrays this child read lately, for its next runs
     redis: redis.Redis  # for announcing finished comparisons
@@ -108,7 +109,7 @@ def open_services(settings: Settings) -> WorkerServices:
         single_statements=make_session_factory(engine, autocommit=True),
         run_engine=run_engine,
         run_sessions=make_session_factory(run_engine),
-        run_single_statements=make_session_factory(run_engine, autocommit=True),
+        run_single_statements=make_autocommit_connections(run_engine),
         blobs=make_blob_store(settings),
         recordings=RecordingCache(),
         redis=redis.Redis.from_url(

@@ -14,9 +14,9 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from datetime import datetime, timedelta
-from typing import Any, Final, cast
+from typing import Any, Final, TypeAlias, cast
 
-from sqlalchemy import Select, Table, func, literal, select, update
+from sqlalchemy import Connection, Select, Table, func, literal, select, update
 from sqlalchemy.orm import Session
 
 from services.comparison_lifecycle.status import CLAIMABLE, FINAL, ComparisonStatus
@@ -105,14 +105,21 @@ def queued_row(
     }
 
 
-def _driver(session: Session) -> Any:
-    """The session's psycopg connection, in the session's transaction (if it has one).
+# What the run's statements are given: a session (in its transaction, if it has
+# one), or a connection (an autocommit one: a session around one statement
+# costs the worker twice the CPU of the connection alone).
+SessionOrConnection: TypeAlias = Session | Connection
+
+
+def _driver(on: SessionOrConnection) -> Any:
+    """The psycopg connection under ``on``, in its transaction (if it has one).
 
     The run's statements go to it as SQL text, prepared by psycopg on repeat:
     SQLAlchemy's statement machinery (cache keys, compiled-statement lookup,
     result wrapping) cost more worker CPU than PostgreSQL spent on them.
     """
-    return session.connection().connection.driver_connection
+    connection = on.connection() if isinstance(on, Session) else on
+    return connection.connection.driver_connection
 
 
 _CLAIMABLE_SQL: Final = ", ".join(f"'{status}'" for status in CLAIMABLE)
@@ -132,7 +139,7 @@ RETURNING reference.arrays_key, candidate.arrays_key, c.options
 
 
 def claim(
-    session: Session, comparison_id: uuid.UUID, *, running_stale_after_s: float = 0.0
+    session: SessionOrConnection, comparison_id: uuid.UUID, *, running_stale_after_s: float = 0.0
 ) -> Claim | None:
     """queued, or running for longer than ``running_stale_after_s`` (its worker died) ->
     running, one more attempt; None if not claimable (or unknown).
@@ -147,7 +154,7 @@ def claim(
     return None if row is None else Claim(row[0], row[1], row[2])
 
 
-def status_of(session: Session, comparison_id: uuid.UUID) -> ComparisonStatus | None:
+def status_of(session: SessionOrConnection, comparison_id: uuid.UUID) -> ComparisonStatus | None:
     found = session.scalar(select(_C.status).where(_C.id == comparison_id))
     return None if found is None else ComparisonStatus(found)
 
@@ -215,7 +222,7 @@ def _succeeded_params(
 
 
 def succeed_unheard(
-    session: Session,
+    session: SessionOrConnection,
     comparison_id: uuid.UUID,
     *,
     algorithm_version: str,

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import os
 import select
+from collections.abc import Callable
 from typing import Any
 
 import orjson
 from psycopg.types.json import set_json_dumps, set_json_loads
-from sqlalchemy import Engine, create_engine, event, make_url
+from sqlalchemy import Connection, Engine, create_engine, event, make_url
 from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -95,3 +96,13 @@ def make_session_factory(engine: Engine, *, autocommit: bool = False) -> session
     # (the API serialises them after the commit, the task logs them).
     bind = engine.execution_options(isolation_level="AUTOCOMMIT") if autocommit else engine
     return sessionmaker(bind, expire_on_commit=False)
+
+
+def make_autocommit_connections(engine: Engine) -> Callable[[], Connection]:
+    """Connections on ``engine`` in autocommit, for steps of one statement.
+
+    Lighter than ``make_session_factory(engine, autocommit=True)``'s sessions:
+    for a statement sent through the driver a session is only overhead (in
+    the worker, a session cost twice the CPU of a connection around one claim).
+    """
+    return engine.execution_options(isolation_level="AUTOCOMMIT").connect

@@ -19,10 +19,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from services.c3d import ReaderSandbox, read_c3d
 from services.comparison_lifecycle import transitions
+from services.comparison_runs import SingleStatements
 from services.comparisons import ALGORITHM_VERSION, create_comparison, run_comparison
 from services.db.models import ComparisonResultRow, ComparisonRow, RecordingRow, TenantRow, utcnow
 from services.db.models_webhooks import WebhookDeliveryRow, WebhookEndpointRow
-from services.db.session import make_session_factory
+from services.db.session import make_autocommit_connections, make_session_factory
 from services.indicators import compare
 from services.recordings import RecordingMeta, store_upload
 from services.storage import LocalBlobStore
@@ -42,12 +43,17 @@ class Tenant:
     candidate: RecordingRow
     blobs: LocalBlobStore
     sessions: sessionmaker[Session]  # transactions, committed for real
-    statements: sessionmaker[Session]  # autocommit, as the worker's single_statements
+    statements: SingleStatements  # autocommit, as the worker's single_statements
 
 
-@pytest.fixture
+# The worker's autocommit connections, and the autocommit sessions batch items use.
+@pytest.fixture(params=["connections", "sessions"])
 def tenant(
-    engine: Engine, sandbox: ReaderSandbox, corpus: Path, tmp_path: Path
+    request: pytest.FixtureRequest,
+    engine: Engine,
+    sandbox: ReaderSandbox,
+    corpus: Path,
+    tmp_path: Path,
 ) -> Iterator[Tenant]:
     sessions = make_session_factory(engine)
     blobs = LocalBlobStore(tmp_path / "blobs")
@@ -73,7 +79,9 @@ def tenant(
         stored[1],
         blobs,
         sessions,
-        make_session_factory(engine, autocommit=True),
+        make_autocommit_connections(engine)
+        if request.param == "connections"
+        else make_session_factory(engine, autocommit=True),
     )
     with sessions() as session, session.begin():
         for table in (WebhookDeliveryRow, WebhookEndpointRow, ComparisonRow, RecordingRow):
