@@ -28,6 +28,7 @@ from importlib import metadata
 from typing import Final, TypeAlias
 
 import numpy as np
+import psycopg
 from sqlalchemy import Connection
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session
@@ -204,7 +205,11 @@ def _one_statement(
 
 
 def _database_unavailable(exc: Exception) -> bool:
-    if isinstance(exc, OperationalError | InterfaceError):
+    # psycopg's own too: the run's statements go to the driver, and on an
+    # autocommit connection nothing of SQLAlchemy's wraps what they raise.
+    if isinstance(
+        exc, OperationalError | InterfaceError | psycopg.OperationalError | psycopg.InterfaceError
+    ):
         return True
     return isinstance(exc, DBAPIError) and exc.connection_invalidated
 

@@ -7,17 +7,21 @@ run's PostgreSQL, each in a tenant of its own, which they delete afterwards.
 
 from __future__ import annotations
 
+import threading
+import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import psycopg
 import pytest
-from sqlalchemy import Engine, delete, func, select, update
+from sqlalchemy import Engine, delete, func, select, text, update
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
-from services.c3d import ReaderSandbox, read_c3d
+from services.c3d import ReaderSandbox, Recording, read_c3d
 from services.comparison_lifecycle import transitions
 from services.comparison_runs import SingleStatements
 from services.comparisons import ALGORITHM_VERSION, create_comparison, run_comparison
@@ -25,8 +29,9 @@ from services.db.models import ComparisonResultRow, ComparisonRow, RecordingRow,
 from services.db.models_webhooks import WebhookDeliveryRow, WebhookEndpointRow
 from services.db.session import make_autocommit_connections, make_session_factory
 from services.indicators import compare
+from services.recording_cache import RecordingCache
 from services.recordings import RecordingMeta, store_upload
-from services.storage import LocalBlobStore
+from services.storage import BlobStore, LocalBlobStore
 from services.webhooks import AllowList, create_endpoint
 from tests.reading import WALKING, upload_of
 
@@ -352,3 +357,75 @@ def test_a_rerun_with_nobody_listening_replaces_the_result(tenant: Tenant) -> No
     # One row, keyed by (comparison, algorithm version): the same id, the rerun's numbers.
     assert second.id == first.id and second.computed_at > first.computed_at
     assert row.pearson == first.pearson == second.pearson
+
+
+class _LockingAfterTheClaim(RecordingCache):
+    """Arrays as usual; before the first, the comparison's row is locked elsewhere."""
+
+    def __init__(self, lock: Callable[[], None]) -> None:
+        super().__init__(budget_bytes=0)
+        self._before_first: Callable[[], None] | None = lock
+
+    def load(self, blobs: BlobStore, key: str) -> Recording:
+        if self._before_first is not None:
+            self._before_first, lock = None, self._before_first
+            lock()
+        return super().load(blobs, key)
+
+
+def test_a_connection_lost_in_the_success_leaves_the_comparison_for_the_sweeper(
+    tenant: Tenant, engine: Engine
+) -> None:
+    # The success's statement waits for a row lock taken after the claim; its
+    # backend is terminated meanwhile (as a PostgreSQL restart would): not the
+    # comparison's fault, so it stays running (the sweeper requeues it), never
+    # failed with internal_error.
+    comparison_id = _queued(tenant)
+    locker = engine.connect()
+    holding = locker.begin()
+
+    def lock() -> None:
+        locker.execute(
+            text("SELECT 1 FROM comparisons WHERE id = :id FOR UPDATE"), {"id": comparison_id}
+        )
+
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            run_comparison(
+                session_factory=tenant.sessions,
+                single_statements=tenant.statements,
+                blobs=tenant.blobs,
+                comparison_id=comparison_id,
+                recordings=_LockingAfterTheClaim(lock),
+            )
+        except BaseException as exc:
+            raised.append(exc)
+
+    runner = threading.Thread(target=run)
+    runner.start()
+    try:
+        # Autocommit: in a transaction pg_stat_activity would stay as first read.
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as watcher:
+            deadline = time.monotonic() + 30.0
+            waiting = None
+            while waiting is None and time.monotonic() < deadline and runner.is_alive():
+                waiting = watcher.execute(
+                    text(
+                        "SELECT pid FROM pg_stat_activity WHERE wait_event_type = 'Lock' "
+                        "AND query LIKE '%%comparisons%%' AND pid <> pg_backend_pid()"
+                    )
+                ).scalar()
+                time.sleep(0.01)
+            assert waiting is not None, f"the success never waited for the lock: {raised}"
+            watcher.execute(text("SELECT pg_terminate_backend(:pid)"), {"pid": waiting})
+    finally:
+        holding.rollback()
+        locker.close()
+        runner.join(60.0)
+    (error,) = raised
+    assert isinstance(error, psycopg.OperationalError | OperationalError), error
+    row = _comparison(tenant, comparison_id)
+    assert (row.status, row.attempts, row.error_code) == ("running", 1, None)
+    assert _results(tenant, comparison_id) == []
