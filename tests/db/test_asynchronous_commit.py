@@ -102,7 +102,7 @@ _WORKER_SCRIPT = textwrap.dedent(
         return RunOutcome("succeeded")
 
     comparisons.run_comparison = run_comparison
-    assert comparisons.run_one(uuid.uuid4()) == "succeeded"
+    assert comparisons.run_one(uuid.uuid4(), announce=True) == "succeeded"
     seen["sessions"] = show(app._services.session_factory)
     seen["statements"] = show(app._services.single_statements)
     print(json.dumps(seen))
