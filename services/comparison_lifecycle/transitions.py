@@ -14,9 +14,9 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from datetime import datetime, timedelta
-from typing import Any, Final, cast
+from typing import Any, Final, TypeAlias, cast
 
-from sqlalchemy import Select, Table, func, literal, select, update
+from sqlalchemy import Connection, Select, Table, func, literal, select, update
 from sqlalchemy.orm import Session
 
 from services.comparison_lifecycle.status import CLAIMABLE, FINAL, ComparisonStatus
@@ -105,14 +105,21 @@ def queued_row(
     }
 
 
-def _driver(session: Session) -> Any:
-    """The session's psycopg connection, in the session's transaction (if it has one).
+# What the run's statements are given: a session (in its transaction, if it has
+# one), or a connection (an autocommit one: a session around one statement
+# costs the worker twice the CPU of the connection alone).
+SessionOrConnection: TypeAlias = Session | Connection
+
+
+def _driver(on: SessionOrConnection) -> Any:
+    """The psycopg connection under ``on``, in its transaction (if it has one).
 
     The run's statements go to it as SQL text, prepared by psycopg on repeat:
     SQLAlchemy's statement machinery (cache keys, compiled-statement lookup,
     result wrapping) cost more worker CPU than PostgreSQL spent on them.
     """
-    return session.connection().connection.driver_connection
+    connection = on.connection() if isinstance(on, Session) else on
+    return connection.connection.driver_connection
 
 
 _CLAIMABLE_SQL: Final = ", ".join(f"'{status}'" for status in CLAIMABLE)
@@ -132,7 +139,7 @@ RETURNING reference.arrays_key, candidate.arrays_key, c.options
 
 
 def claim(
-    session: Session, comparison_id: uuid.UUID, *, running_stale_after_s: float = 0.0
+    session: SessionOrConnection, comparison_id: uuid.UUID, *, running_stale_after_s: float = 0.0
 ) -> Claim | None:
     """queued, or running for longer than ``running_stale_after_s`` (its worker died) ->
     running, one more attempt; None if not claimable (or unknown).
@@ -147,7 +154,7 @@ def claim(
     return None if row is None else Claim(row[0], row[1], row[2])
 
 
-def status_of(session: Session, comparison_id: uuid.UUID) -> ComparisonStatus | None:
+def status_of(session: SessionOrConnection, comparison_id: uuid.UUID) -> ComparisonStatus | None:
     found = session.scalar(select(_C.status).where(_C.id == comparison_id))
     return None if found is None else ComparisonStatus(found)
 
@@ -161,15 +168,17 @@ c.callback_url IS NOT NULL OR EXISTS (
         AND e.event_types @> ARRAY[%(event)s]::text[]
 )
 """
-_SUCCEED: Final = f"""
+_SUCCEEDED_SET: Final = f"""
 UPDATE comparisons AS c
 SET status = '{ComparisonStatus.SUCCEEDED}', finished_at = %(now)s,
     algorithm_version = %(algorithm_version)s, error_code = NULL, error_message = NULL,
     pearson = %(pearson)s, mse = %(mse)s, rmse = %(rmse)s, coverage = %(coverage)s,
     frames_compared = %(frames_compared)s, markers_compared = %(markers_compared)s
 WHERE c.id = %(comparison_id)s
-RETURNING {_LISTENED_SQL}
 """
+_SUCCEED: Final = f"{_SUCCEEDED_SET} RETURNING {_LISTENED_SQL}"
+# The same UPDATE, guarded by "nobody listens": see ``succeed_unheard``.
+_SUCCEED_UNHEARD: Final = f"{_SUCCEEDED_SET} AND NOT ({_LISTENED_SQL}) RETURNING c.id"
 
 
 def succeed(
@@ -189,13 +198,7 @@ def succeed(
     apart from this one's) run in the same statement, as a ``WITH``: the run
     writes its result and this status in one round trip.
     """
-    params: dict[str, Any] = {
-        "comparison_id": comparison_id,
-        "now": utcnow(),
-        "algorithm_version": algorithm_version,
-        **pooled.columns(),
-        "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
-    }
+    params = _succeeded_params(comparison_id, algorithm_version, pooled)
     sql = _SUCCEED
     if along_with is not None:
         before, its_params = along_with
@@ -204,6 +207,57 @@ def succeed(
     row = _driver(session).execute(sql, params, prepare=True).fetchone()
     # No row: the comparison was deleted meanwhile (its results with it).
     return Finished(listened=bool(row is not None and row[0]))
+
+
+def _succeeded_params(
+    comparison_id: uuid.UUID, algorithm_version: str, pooled: Pooled
+) -> dict[str, Any]:
+    return {
+        "comparison_id": comparison_id,
+        "now": utcnow(),
+        "algorithm_version": algorithm_version,
+        **pooled.columns(),
+        "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
+    }
+
+
+def succeed_unheard(
+    session: SessionOrConnection,
+    comparison_id: uuid.UUID,
+    *,
+    algorithm_version: str,
+    pooled: Pooled,
+    then: tuple[str, dict[str, Any]],
+) -> bool:
+    """-> succeeded if nobody listens for the event; whether it did.
+
+    The common case of ``succeed`` in one statement, which an autocommit
+    session sends as one round trip: no transaction around it, because
+    without a listener there are no deliveries to enqueue beside it. False
+    (nothing written) when a callback_url or an active endpoint subscribed to
+    ``comparison.succeeded`` exists, or the comparison was deleted: then call
+    ``succeed`` in a transaction and enqueue the deliveries in it.
+
+    No weaker than ``succeed``: the listener condition is the same, read in
+    the same statement as the UPDATE, on its snapshot; a subscription
+    committed before that snapshot stops this statement, and the transaction
+    that follows reads it again on a later one. (Under READ COMMITTED a
+    concurrent update of the row makes PostgreSQL recheck the guard on the
+    row's newest version, the subscriptions still on the statement's snapshot.)
+
+    ``then``: a data-modifying statement (SQL and its parameters, named apart
+    from this one's, or equal to them) run in the same statement, as a
+    ``WITH``, reading the updated row's id as ``finished.id``: the run writes
+    its result only together with this status (``SELECT ... FROM finished``).
+    """
+    params = _succeeded_params(comparison_id, algorithm_version, pooled)
+    after, its_params = then
+    sql = (
+        f"WITH finished AS ({_SUCCEED_UNHEARD}), then_write AS ({after}) "
+        "SELECT count(*) FROM finished"
+    )
+    row = _driver(session).execute(sql, params | its_params, prepare=True).fetchone()
+    return bool(row is not None and row[0])
 
 
 _FAIL: Final = f"""
