@@ -25,11 +25,12 @@ import logging
 import math
 import time
 import uuid
-from typing import Annotated, Final
+from typing import Final
 
-from fastapi import Depends, Request
+from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.openapi.models import HTTPBearer as HTTPBearerModel
+from fastapi.security.base import SecurityBase
 
 from api.problems import Problem
 from services.keys import KeyOwner, authenticate, hash_key
@@ -39,11 +40,6 @@ log = logging.getLogger("c3dsim.api.auth")
 _REALM: Final = 'Bearer realm="c3dsim"'
 _WINDOW_S: Final = 60
 _RATE_KEY: Final = "c3dsim:rate:{key_id}:{window}"
-
-bearer = HTTPBearer(
-    auto_error=False,
-    description="An API key made with `c3dsim keys create --tenant NAME`.",
-)
 
 
 def _unauthorized(code: str, detail: str, error: str | None = None) -> Problem:
@@ -220,18 +216,30 @@ async def authenticate_request(
 OWNER_STATE: Final = "key_owner"
 
 
-async def require_tenant(
-    request: Request,
-    # Declares the scheme in OpenAPI; the gate has read the header already.
-    _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-) -> uuid.UUID:
+class RequireTenant(SecurityBase):
     """The tenant whose active key the request carries; 401 otherwise.
 
     The gate (``api.gate``) authenticated the request before its body was read
     and left the owner in the request's state; an app built without the gate
     authenticates here.
+
+    A security scheme itself, not a dependency on ``HTTPBearer``: the OpenAPI
+    document declares the same ``HTTPBearer`` scheme, and FastAPI solves one
+    dependency per request instead of two (solving one costs more than all
+    this does; ``HTTPBearer`` parsed a header the gate had read already).
     """
-    return (await request_owner(request)).tenant_id
+
+    def __init__(self) -> None:
+        self.model = HTTPBearerModel(
+            description="An API key made with `c3dsim keys create --tenant NAME`."
+        )
+        self.scheme_name = "HTTPBearer"
+
+    async def __call__(self, request: Request) -> uuid.UUID:
+        return (await request_owner(request)).tenant_id
+
+
+require_tenant = RequireTenant()
 
 
 async def request_owner(request: Request) -> KeyOwner:
