@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import re
 import time
 import uuid
 from datetime import datetime
@@ -19,10 +20,13 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import AnyHttpUrl, BaseModel, ConfigDict, Field, ValidationError
 from starlette.requests import ClientDisconnect
 
+from api.auth import require_tenant
 from api.completions import RECHECK_S
-from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep
+from api.deps import AppServices, ServicesDep, SessionDep, StoredText, TenantDep, services_of
+from api.direct_routes import direct_route
 from api.forms import MalformedForm
-from api.idempotency import IdempotencyDep
+from api.idempotency import HEADER as IDEMPOTENCY_HEADER
+from api.idempotency import IdempotencyDep, get_idempotency
 from api.limits import OPTIONS_JSON_LIMIT_BYTES
 from api.openapi import OptionsJSON, ResultJSON, component
 from api.params import Cursor
@@ -270,8 +274,19 @@ async def _multipart_request(
     return ids[0], ids[1], options, callback_url
 
 
-@router.post(
+async def _create_directly(request: Request) -> Response | None:
+    """``create`` with its dependencies read as FastAPI solves them (``api.direct_routes``)."""
+    services = services_of(request)
+    tenant_id = await require_tenant(request)
+    idempotency = await get_idempotency(request, request.headers.get(IDEMPOTENCY_HEADER))
+    return await create(request, services, tenant_id, idempotency)
+
+
+@direct_route(
+    router,
     "",
+    methods=["POST"],
+    direct=_create_directly,
     status_code=202,
     response_model=ComparisonSummary,
     summary="Ask for a comparison",
@@ -382,8 +397,27 @@ async def _read_once_final(
     return comparison
 
 
-@router.get(
+# The path parameter as FastAPI would take it without doubt: a canonical UUID.
+_CANONICAL_UUID: Final = re.compile(
+    r"[0-9a-fA-F]{8}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{4}-[0-9a-fA-F]{12}"
+)
+
+
+async def _get_directly(request: Request) -> Response | None:
+    """``get`` with its parameters read as FastAPI solves them (``api.direct_routes``)."""
+    raw_id = request.path_params.get("comparison_id")
+    if not isinstance(raw_id, str) or _CANONICAL_UUID.fullmatch(raw_id) is None:
+        return None  # FastAPI validates it (a 422 naming the parameter)
+    services = services_of(request)
+    tenant_id = await require_tenant(request)
+    return await get(uuid.UUID(raw_id), services, tenant_id, request.headers.get("prefer"))
+
+
+@direct_route(
+    router,
     "/{comparison_id}",
+    methods=["GET"],
+    direct=_get_directly,
     response_model=ComparisonOut,
     summary="A comparison: its status, and its result once it has one",
     description="With `Prefer: wait=N` (RFC 7240, N up to 30 seconds) the answer waits "

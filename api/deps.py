@@ -43,6 +43,11 @@ class AppServices:
 # a plain ``def`` dependency is run in its thread pool, a hand-off that cost
 # more per request than all they do.
 async def get_services(request: Request) -> AppServices:
+    return services_of(request)
+
+
+def services_of(request: Request) -> AppServices:
+    """The services of the request's app (what ``ServicesDep`` gives, without FastAPI)."""
     services: AppServices = request.app.state.services
     return services
 
