@@ -33,6 +33,9 @@ _RECORD_ATTRIBUTES: Final = frozenset(
     {*logging.LogRecord("", 0, "", 0, "", None, None).__dict__, "message", "asctime", "taskName"}
 )
 _DROPPED: Final = frozenset({"color_message"})
+# ``json.dumps(entry, default=str, ensure_ascii=False)``, the same text, without
+# building an encoder for every line (a line per request).
+_encode: Final = json.JSONEncoder(default=str, ensure_ascii=False).encode
 
 # Loggers of libraries that install their own handlers; their records go
 # through the root's JSON handler instead.
@@ -70,7 +73,7 @@ class JsonFormatter(logging.Formatter):
             entry["exc"] = self.formatException(record.exc_info)
         if record.stack_info:
             entry["stack"] = self.formatStack(record.stack_info)
-        return json.dumps(entry, default=str, ensure_ascii=False)
+        return _encode(entry)
 
 
 def configure_logging(level: int | str = logging.INFO) -> None:
