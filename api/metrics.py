@@ -88,13 +88,24 @@ class HttpMetrics:
             buckets=_LATENCY_BUCKETS_S,
             registry=self.registry,
         )
+        self._children: dict[tuple[str, str, int], tuple[Counter, Histogram]] = {}
         self._stores: StoreCollector | None = None
         self._stores_lock = threading.Lock()
 
     def observe(self, *, method: str, route: str, status: int, duration_s: float) -> None:
         method = method if method in _METHODS else "other"
-        self.requests.labels(method, route, str(status)).inc()
-        self.latency.labels(method, route).observe(duration_s)
+        key = (method, route, status)
+        children = self._children.get(key)
+        if children is None:
+            # ``labels`` checks and locks each time; a child, once made, is the same
+            # object forever. Bounded: methods x route templates x status codes.
+            children = (
+                self.requests.labels(method, route, str(status)),
+                self.latency.labels(method, route),
+            )
+            self._children[key] = children
+        children[0].inc()
+        children[1].observe(duration_s)
 
     def stores(self, services: AppServices) -> StoreCollector:
         """The collector reading Redis and PostgreSQL, registered with this app's registry.
