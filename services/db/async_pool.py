@@ -63,9 +63,11 @@ class AsyncReadPool:
             self._give_back(connection)
 
     def _give_back(self, connection: psycopg.AsyncConnection[Any]) -> None:
-        # Kept only if idle and healthy: a failed query may have left it anywhere.
+        # Kept only if idle: a failed query may have left it anywhere. Whether the
+        # server hung up meanwhile is checked when it is taken again (one select()
+        # per use, not two: the check is a system call).
         idle = connection.pgconn.transaction_status == psycopg.pq.TransactionStatus.IDLE
-        if not self._closed and not connection.closed and idle and _alive(connection):
+        if not self._closed and not connection.closed and idle and connection.pgconn.status == _OK:
             self._idle.append(connection)
         else:
             self._closing.add(asyncio.ensure_future(connection.close()))
