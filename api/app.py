@@ -131,10 +131,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     problems.install(app)
     openapi.install(app, settings)
-    # Inside the request context (its refusals carry a request id and are
-    # logged), outside everything that reads a body.
+    http_metrics = metrics.install(app)
+    # Inside the request context (its refusals carry a request id, are logged
+    # and counted), outside everything that reads a body.
     app.add_middleware(RequestGate, settings=settings)
-    app.add_middleware(RequestContextMiddleware)
     # Last, so outermost: it counts the status the client got, a 500 included.
-    metrics.install(app)
+    app.add_middleware(RequestContextMiddleware, metrics=http_metrics)
     return app

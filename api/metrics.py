@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import hmac
 import threading
-import time
 from typing import Annotated, Final
 
 import redis
@@ -42,7 +41,7 @@ from prometheus_client import (
 from prometheus_client.exposition import choose_encoder
 from redis.backoff import NoBackoff
 from redis.retry import Retry
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import Scope
 
 from api.deps import AppServices, ServicesDep
 from api.metrics_collector import StoreCollector
@@ -126,43 +125,7 @@ class HttpMetrics:
             return self._stores
 
 
-class MetricsMiddleware:
-    """Counts and times every HTTP request but scrapes; pure ASGI, like the request-id one.
-
-    Installed outside the request-id middleware, so the status counted is the
-    one the client got, the 500 made of an unhandled exception included.
-    """
-
-    def __init__(self, app: ASGIApp, metrics: HttpMetrics) -> None:
-        self.app = app
-        self.metrics = metrics
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope.get("path") == PATH:
-            await self.app(scope, receive, send)
-            return
-        status: int | None = None
-
-        async def send_noting_status(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-            await send(message)
-
-        began = time.perf_counter()
-        try:
-            await self.app(scope, receive, send_noting_status)
-        finally:
-            self.metrics.observe(
-                method=scope.get("method", ""),
-                route=_route_template(scope),
-                # Nothing sent: the server answers 500 for the exception on its way out.
-                status=500 if status is None else status,
-                duration_s=time.perf_counter() - began,
-            )
-
-
-def _route_template(scope: Scope) -> str:
+def route_template(scope: Scope) -> str:
     # The router records the route it matched in the scope (a 405 too), and the
     # middlewares share that dict, so it is there once the app returns.
     path = getattr(scope.get("route"), "path", None)
@@ -213,9 +176,9 @@ def metrics(request: Request, services: ServicesDep) -> Response:
     return Response(encode(http_metrics.registry), media_type=content_type)
 
 
-def install(app: FastAPI) -> None:
-    """Mount ``/metrics`` and count the app's requests; call after the other middlewares."""
+def install(app: FastAPI) -> HttpMetrics:
+    """Mount ``/metrics``; the metrics returned are what ``RequestContextMiddleware`` counts in."""
     http_metrics = HttpMetrics()
     app.state.http_metrics = http_metrics
     app.include_router(router)
-    app.add_middleware(MetricsMiddleware, metrics=http_metrics)
+    return http_metrics

@@ -1,7 +1,10 @@
-"""Request ids, one log line per request, and the last resort against tracebacks.
+"""Request ids, one log line and the metrics per request, and the last resort against tracebacks.
 
 Pure ASGI rather than ``BaseHTTPMiddleware``: it adds no task per request
-and leaves streaming bodies (uploads in, files out) untouched.
+and leaves streaming bodies (uploads in, files out) untouched. One layer for
+all of it: each pure-ASGI layer wraps ``send`` and the app call again, per
+request, and the request's metrics need what this one knows already (the
+status the client got, the 500 made of an unhandled exception included).
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from starlette.datastructures import MutableHeaders
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from api.metrics import PATH as METRICS_PATH
+from api.metrics import HttpMetrics, route_template
 from api.problems import answer_unhandled
 from services.logs import log_context
 
@@ -30,8 +35,15 @@ _QUIET_PATHS: Final = frozenset({"/healthz", "/readyz", "/metrics"})
 
 
 class RequestContextMiddleware:
-    def __init__(self, app: ASGIApp) -> None:
+    """The request's id, its log line and, given ``metrics``, its count and duration.
+
+    Every HTTP request is counted but scrapes of ``/metrics`` (Prometheus
+    times its scrapes already), under its route's template.
+    """
+
+    def __init__(self, app: ASGIApp, metrics: HttpMetrics | None = None) -> None:
         self.app = app
+        self.metrics = metrics
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -62,6 +74,14 @@ class RequestContextMiddleware:
                 await answer_unhandled(Request(scope), exc)(scope, receive, send_with_id)
             finally:
                 path = scope.get("path", "")
+                duration_s = time.perf_counter() - began
+                if self.metrics is not None and path != METRICS_PATH:
+                    self.metrics.observe(
+                        method=scope.get("method", ""),
+                        route=route_template(scope),
+                        status=status,
+                        duration_s=duration_s,
+                    )
                 log.log(
                     logging.DEBUG if path in _QUIET_PATHS and status < 400 else logging.INFO,
                     "%s %s %s",
@@ -72,6 +92,6 @@ class RequestContextMiddleware:
                         "method": scope.get("method"),
                         "path": path,
                         "status": status,
-                        "duration_ms": round((time.perf_counter() - began) * 1000.0, 2),
+                        "duration_ms": round(duration_s * 1000.0, 2),
                     },
                 )
