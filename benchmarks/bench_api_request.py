@@ -112,9 +112,7 @@ async def run(args: argparse.Namespace, base: Path) -> None:
     redis = start_redis(base)
     try:
         upgrade(postgres.url)
-        settings = Settings(
-            database_url=postgres.url, redis_url=redis.url, data_dir=base / "data"
-        )
+        settings = Settings(database_url=postgres.url, redis_url=redis.url, data_dir=base / "data")
         # As api.main: every record through the JSON handler, to a file here.
         sys.stderr = open(base / "api.log", "w")  # noqa: SIM115 (the process's stderr)
         configure_logging(args.log_level)
@@ -168,10 +166,11 @@ async def run(args: argparse.Namespace, base: Path) -> None:
                 profile.disable()
                 profile.dump_stats(args.profile)
         sys.stderr = sys.__stderr__
+        each = ", ".join(f"{block * 1e6:.0f}" for block in sorted(blocks))
         print(
             f"api in process: POST + GET of a comparison: min {min(blocks) * 1e6:.0f}, median "
             f"{statistics.median(blocks) * 1e6:.0f} us of CPU per pair ({args.rounds} blocks "
-            f"of {args.pairs // args.rounds}: {', '.join(f'{b * 1e6:.0f}' for b in sorted(blocks))})"
+            f"of {args.pairs // args.rounds}: {each})"
         )
     finally:
         redis.stop()
@@ -187,9 +186,11 @@ def main() -> None:
     args = parser.parse_args()
     logging.getLogger().setLevel(logging.INFO)
     # uvloop, as uvicorn picks it when it is installed.
-    with tempfile.TemporaryDirectory(prefix="bench-api-") as base:
-        with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
-            runner.run(run(args, Path(base)))
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-api-") as base,
+        asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner,
+    ):
+        runner.run(run(args, Path(base)))
 
 
 if __name__ == "__main__":
