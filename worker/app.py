@@ -58,7 +58,6 @@ celery_app.conf.update(
 class WorkerServices:
     engine: Engine
     session_factory: sessionmaker[Session]
-    single_statements: sessionmaker[Session]  # autocommit: for one-statement steps (the claim)
     # A comparison run's own writes only (worker.comparisons.run_one): on their
     # own engine, asynchronous commit unless C3DSIM_RUN_ASYNCHRONOUS_COMMIT is
     # off (services.comparison_runs says why they may be). Everything else
@@ -106,7 +105,6 @@ def open_services(settings: Settings) -> WorkerServices:
     return WorkerServices(
         engine=engine,
         session_factory=make_session_factory(engine),
-        single_statements=make_session_factory(engine, autocommit=True),
         run_engine=run_engine,
         run_sessions=make_session_factory(run_engine),
         run_single_statements=make_autocommit_connections(run_engine),

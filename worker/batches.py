@@ -71,7 +71,10 @@ def _run(item_id: str) -> str:
         try:
             outcome = run_batch_item(
                 session_factory=services.session_factory,
-                single_statements=services.single_statements,
+                # The comparison's own writes, like an interactive run's: asynchronous
+                # commits (recomputable), the claim and success on autocommit connections.
+                run_sessions=services.run_sessions,
+                single_statements=services.run_single_statements,
                 recordings=services.recordings,
                 blobs=services.blobs,
                 reader=_reader,

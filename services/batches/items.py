@@ -24,7 +24,7 @@ from services.c3d.arrays import recording_to_npz
 from services.c3d.errors import C3DError
 from services.c3d.recording import Recording
 from services.comparison_lifecycle import FINAL, OPEN, ComparisonStatus, transitions
-from services.comparison_runs import run_comparison
+from services.comparison_runs import SingleStatements, run_comparison
 from services.db.models import ComparisonRow, RecordingRow, utcnow
 from services.db.models_batches import BatchItemRow, BatchRow
 from services.recording_cache import RecordingCache
@@ -53,7 +53,8 @@ def run_batch_item(
     reader: Callable[[], RecordingReader],
     item_id: uuid.UUID,
     public_url: str | None = None,
-    single_statements: Callable[[], Session] | None = None,
+    single_statements: SingleStatements | None = None,
+    run_sessions: Callable[[], Session] | None = None,
     recordings: RecordingCache | None = None,
     running_stale_after_s: float = 0.0,
 ) -> ItemOutcome:
@@ -62,7 +63,10 @@ def run_batch_item(
     ``single_statements``, ``recordings`` and ``running_stale_after_s`` go to
     ``run_comparison``: the worker passes its task time limit, so a duplicate
     message (a redelivery while the first run is alive) leaves a running
-    comparison to the run that has it.
+    comparison to the run that has it. So does ``run_sessions`` (default
+    ``session_factory``), as its ``session_factory``: the worker's run
+    sessions commit asynchronously (``worker.app``), the item's own
+    bookkeeping stays on ``session_factory``.
 
     ``reader`` gives the sandbox that parses for a reparse item (made on first
     use: most workers never parse). Exceptions other than a C3D reader's
@@ -84,7 +88,7 @@ def run_batch_item(
     assert comparison_id is not None
     try:
         deliveries = run_comparison(
-            session_factory=session_factory,
+            session_factory=run_sessions or session_factory,
             blobs=blobs,
             comparison_id=comparison_id,
             public_url=public_url,

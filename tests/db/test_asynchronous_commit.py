@@ -104,7 +104,6 @@ _WORKER_SCRIPT = textwrap.dedent(
     comparisons.run_comparison = run_comparison
     assert comparisons.run_one(uuid.uuid4(), announce=True) == "succeeded"
     seen["sessions"] = show(app._services.session_factory)
-    seen["statements"] = show(app._services.single_statements)
     print(json.dumps(seen))
     """
 )
@@ -138,7 +137,6 @@ def test_only_the_workers_run_sessions_commit_asynchronously(
         "run sessions": "off",
         "run statements": "off",
         "sessions": "on",
-        "statements": "on",
     }
 
 
@@ -146,4 +144,4 @@ def test_with_the_setting_off_every_worker_session_commits_synchronously(
     postgres: PostgresHandle, tmp_path: Path
 ) -> None:
     said = _worker_says(postgres, tmp_path, C3DSIM_RUN_ASYNCHRONOUS_COMMIT="false")
-    assert set(said.values()) == {"on"} and len(said) == 4
+    assert set(said.values()) == {"on"} and len(said) == 3
