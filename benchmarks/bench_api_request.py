@@ -28,7 +28,6 @@ import statistics
 import sys
 import tempfile
 import time
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,7 @@ import orjson
 import uvloop
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from api.app import create_app
 from devstack.servers import start_postgres, start_redis
@@ -45,6 +45,8 @@ from services.db.migrate import upgrade
 from services.logs import configure_logging
 from services.settings import Settings
 from tests.e2e.client import make_key
+
+from bench_service import multipart  # isort: skip (this folder, put on sys.path above)
 
 
 class Call:
@@ -94,19 +96,6 @@ class Call:
         return status, b"".join(chunks)
 
 
-def multipart(path: Path) -> tuple[bytes, bytes]:
-    boundary = uuid.uuid4().hex
-    body = (
-        (
-            f'--{boundary}\r\nContent-Disposition: form-data; name="file"; '
-            f'filename="{path.name}"\r\nContent-Type: application/octet-stream\r\n\r\n'
-        ).encode()
-        + path.read_bytes()
-        + f"\r\n--{boundary}--\r\n".encode()
-    )
-    return body, f"multipart/form-data; boundary={boundary}".encode()
-
-
 async def run(args: argparse.Namespace, base: Path) -> None:
     postgres = start_postgres(base)
     redis = start_redis(base)
@@ -132,7 +121,10 @@ async def run(args: argparse.Namespace, base: Path) -> None:
                 write_c3d(path, positions, [f"M{i}" for i in range(5)], 100.0)
                 body, content_type = multipart(path)
                 status, answer = await call(
-                    "POST", "/v1/recordings", [*auth, (b"content-type", content_type)], body
+                    "POST",
+                    "/v1/recordings",
+                    [*auth, (b"content-type", content_type.encode())],
+                    body,
                 )
                 assert status == 201, answer
                 ids.append(orjson.loads(answer)["id"])

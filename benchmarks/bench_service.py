@@ -221,6 +221,20 @@ class Variant:
     cpu_s: dict[str, float]
 
 
+def multipart(path: Path) -> tuple[bytes, str]:
+    """A multipart/form-data body holding the file as ``file``, and its Content-Type."""
+    boundary = uuid.uuid4().hex
+    body = (
+        (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="file"; '
+            f'filename="{path.name}"\r\nContent-Type: application/octet-stream\r\n\r\n'
+        ).encode()
+        + path.read_bytes()
+        + f"\r\n--{boundary}--\r\n".encode()
+    )
+    return body, f"multipart/form-data; boundary={boundary}"
+
+
 def upload(url: str, key: str, paths: list[Path]) -> list[str]:
     """Store the recordings (multipart, once: not measured) with the standard library."""
     import http.client
@@ -228,15 +242,7 @@ def upload(url: str, key: str, paths: list[Path]) -> list[str]:
     host, port = url.removeprefix("http://").split(":")
     ids = []
     for path in paths:
-        boundary = uuid.uuid4().hex
-        body = (
-            (
-                f'--{boundary}\r\nContent-Disposition: form-data; name="file"; '
-                f'filename="{path.name}"\r\nContent-Type: application/octet-stream\r\n\r\n'
-            ).encode()
-            + path.read_bytes()
-            + f"\r\n--{boundary}--\r\n".encode()
-        )
+        body, content_type = multipart(path)
         connection = http.client.HTTPConnection(host, int(port), timeout=60)
         connection.request(
             "POST",
@@ -244,7 +250,7 @@ def upload(url: str, key: str, paths: list[Path]) -> list[str]:
             body,
             {
                 "Authorization": f"Bearer {key}",
-                "Content-Type": f"multipart/form-data; boundary={boundary}",
+                "Content-Type": content_type,
             },
         )
         response = connection.getresponse()
