@@ -10,7 +10,6 @@ import re
 import time
 import uuid
 from datetime import datetime
-from types import SimpleNamespace
 from typing import Annotated, Any, Final
 
 from fastapi import APIRouter, Header, Query, Request
@@ -39,6 +38,7 @@ from services.comparison_lifecycle import FINAL, ComparisonStatus
 from services.comparison_lifecycle.transitions import POOLED_COLUMNS
 from services.comparisons import (
     SORTS,
+    ComparisonColumns,
     StoredComparison,
     create_comparison_now,
     list_comparisons,
@@ -105,11 +105,11 @@ class ComparisonSummary(BaseModel):
     error: ComparisonFailure | None
 
     @classmethod
-    def fields_of(cls, row: Any) -> dict[str, Any]:
+    def fields_of(cls, row: ComparisonRow | ComparisonColumns) -> dict[str, Any]:
         """The summary as plain JSON-ready values (what ``of`` validates, what a poll sends).
 
-        ``row`` is a ``ComparisonRow`` or a row of the comparisons table's columns
-        read by name (``create_comparison_now``'s, ``read_stored_comparison``'s).
+        ``row`` is a ``ComparisonRow`` or its ``ComparisonColumns`` read without the ORM
+        (``create_comparison_now``'s, ``read_stored_comparison``'s).
         """
         succeeded = row.status == ComparisonStatus.SUCCEEDED
         failed = row.status == ComparisonStatus.FAILED
@@ -190,7 +190,7 @@ async def _create_and_publish(
     candidate_id: uuid.UUID,
     options: dict[str, Any] | None,
     callback_url: str | None,
-) -> SimpleNamespace:
+) -> ComparisonColumns:
     if callback_url is not None:
         # The SSRF guard, as for /v1/webhooks (and again before every send);
         # in a thread: it resolves the host name.

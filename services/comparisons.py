@@ -9,11 +9,10 @@ from __future__ import annotations
 import functools
 import uuid
 from dataclasses import dataclass
-from types import SimpleNamespace
-from typing import Any, Final, cast
+from datetime import datetime
+from typing import Any, Final, NamedTuple, cast
 
 from psycopg import AsyncConnection
-from psycopg.rows import namedtuple_row
 from psycopg.types.json import Jsonb
 from sqlalchemy import Table, func, insert, literal, or_, select
 from sqlalchemy.orm import Session, make_transient_to_detached
@@ -62,6 +61,39 @@ _RECORDINGS = cast(Table, RecordingRow.__table__)
 _COLUMN_KEYS: Final = tuple(column.key for column in _COMPARISONS.c)
 
 
+class ComparisonColumns(NamedTuple):
+    """A comparison's columns, read or inserted without the ORM (a poll, a POST's answer)."""
+
+    id: uuid.UUID
+    tenant_id: uuid.UUID
+    reference_id: uuid.UUID | None  # None: the recording was deleted
+    candidate_id: uuid.UUID | None
+    options: dict[str, Any]
+    options_schema_version: int
+    status: str
+    callback_url: str | None
+    attempts: int
+    error_code: str | None
+    error_message: str | None
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    requeued_at: datetime | None
+    algorithm_version: str | None
+    pearson: float | None
+    mse: float | None
+    rmse: float | None
+    coverage: float | None
+    frames_compared: int | None
+    markers_compared: int | None
+
+
+# One definition of the row, two spellings: a column added to the table and not here
+# (or the other way round) fails at import, not in a poll.
+if ComparisonColumns._fields != _COLUMN_KEYS:
+    raise RuntimeError(f"ComparisonColumns {ComparisonColumns._fields} != table {_COLUMN_KEYS}")
+
+
 @dataclass(frozen=True, slots=True)
 class StoredComparison:
     """A comparison's columns, and its current result as the JSON text PostgreSQL stores.
@@ -71,7 +103,7 @@ class StoredComparison:
     a poll sends it on as it is.
     """
 
-    row: Any  # the comparisons table's columns, read by name like a ComparisonRow
+    row: ComparisonColumns
     result_json: str | None
 
 
@@ -146,15 +178,15 @@ async def create_comparison_now(
     candidate_id: uuid.UUID,
     options: dict[str, Any] | None,
     callback_url: str | None,
-) -> SimpleNamespace:
+) -> ComparisonColumns:
     """``create_comparison`` on an asyncio connection in autocommit: committed on return.
 
     The same checks and the same row, one prepared statement (two if the
     options name markers) sent from the event loop: what ``POST
     /v1/comparisons`` runs, where a thread hand-off and the ORM's session
-    cost more than the statement. The row comes back as its columns read by
-    name (as ``read_stored_comparison``'s), not an ORM instance: nothing
-    will load or change it.
+    cost more than the statement. The row comes back as its columns (as
+    ``read_stored_comparison``'s), not an ORM instance: nothing will load or
+    change it.
     """
     validated, parsed, check = _defaults() if not options else _validated(options)
     pair = [reference_id] if reference_id == candidate_id else [reference_id, candidate_id]
@@ -175,7 +207,7 @@ async def create_comparison_now(
     if not inserted:
         known = await _stored_now(connection, tenant_id, pair)
         raise RecordingNotFound(next(r for r in pair if r not in known))
-    return SimpleNamespace(**_every_column(values))
+    return ComparisonColumns(**_every_column(values))
 
 
 @functools.cache
@@ -262,12 +294,12 @@ async def read_stored_comparison(
     ``connection`` is an asyncio psycopg connection in autocommit
     (``services.db.async_pool``): the read is one prepared statement.
     """
-    async with connection.cursor(row_factory=namedtuple_row) as cursor:
+    async with connection.cursor() as cursor:
         await cursor.execute(
             _READ_STORED, {"comparison_id": comparison_id, "tenant_id": tenant_id}, prepare=True
         )
         found = await cursor.fetchone()
-    return None if found is None else StoredComparison(found, found[-1])
+    return None if found is None else StoredComparison(ComparisonColumns(*found[:-1]), found[-1])
 
 
 def get_current_result(
