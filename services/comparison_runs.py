@@ -239,13 +239,13 @@ def _write_result(
     """
     # Neither reads the result's model: the frame-by-frame result is written from its
     # document, never validated here (``services.results.document``).
-    pooled = transitions.Pooled(**analysed.headline()._asdict())
+    pooled = analysed.headline()
     row = {
         "result_id": uuid.uuid4(),
         "comparison_id": comparison_id,
         "algorithm_version": ALGORITHM_VERSION,
         "result": analysed.to_json().decode(),
-        **pooled.columns(),
+        **pooled._asdict(),
         "ezc3d_version": _ezc3d_version(),
         "numpy_version": np.__version__,
         "duration_ms": duration_ms,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any, Final, TypeAlias, cast
 
@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 
 from services.comparison_lifecycle.status import CLAIMABLE, FINAL, ComparisonStatus
 from services.db.models import ComparisonRow, utcnow
+from services.results.model import Headline
 
 TOO_MANY_ATTEMPTS: Final = "too_many_attempts"
 
@@ -49,25 +50,11 @@ class Claim:
     options: dict[str, Any]
 
 
-@dataclass(frozen=True, slots=True)
-class Pooled:
-    """The pooled numbers a success copies onto the comparison (to list and sort by)."""
-
-    pearson: float | None
-    mse: float | None
-    rmse: float | None
-    coverage: float
-    frames_compared: int
-    markers_compared: int
-
-    def columns(self) -> dict[str, Any]:
-        """The comparison's (and its result row's) columns of the same names."""
-        return {name: getattr(self, name) for name in POOLED_COLUMNS}
-
-
-# The pooled numbers' names: columns of comparisons and comparison_results, and
-# the keys of ``indicators`` in the API's summaries of both.
-POOLED_COLUMNS: Final = tuple(field.name for field in fields(Pooled))
+# The pooled numbers a success copies onto the comparison (to list and sort by): the
+# result's headline (``services.results.model.Headline``). Their names: columns of
+# comparisons and comparison_results, and the keys of ``indicators`` in the API's
+# summaries of both.
+POOLED_COLUMNS: Final = Headline._fields
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +173,7 @@ def succeed(
     comparison_id: uuid.UUID,
     *,
     algorithm_version: str,
-    pooled: Pooled,
+    pooled: Headline,
     along_with: tuple[str, dict[str, Any]] | None = None,
 ) -> Finished:
     """-> succeeded, with the pooled numbers of the result just written beside it.
@@ -210,13 +197,13 @@ def succeed(
 
 
 def _succeeded_params(
-    comparison_id: uuid.UUID, algorithm_version: str, pooled: Pooled
+    comparison_id: uuid.UUID, algorithm_version: str, pooled: Headline
 ) -> dict[str, Any]:
     return {
         "comparison_id": comparison_id,
         "now": utcnow(),
         "algorithm_version": algorithm_version,
-        **pooled.columns(),
+        **pooled._asdict(),
         "event": f"comparison.{ComparisonStatus.SUCCEEDED}",
     }
 
@@ -226,7 +213,7 @@ def succeed_unheard(
     comparison_id: uuid.UUID,
     *,
     algorithm_version: str,
-    pooled: Pooled,
+    pooled: Headline,
     then: tuple[str, dict[str, Any]],
 ) -> bool:
     """-> succeeded if nobody listens for the event; whether it did.

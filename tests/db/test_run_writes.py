@@ -31,6 +31,7 @@ from services.db.session import make_autocommit_connections, make_session_factor
 from services.indicators import compare
 from services.recording_cache import RecordingCache
 from services.recordings import RecordingMeta, store_upload
+from services.results.model import Headline
 from services.storage import BlobStore, LocalBlobStore
 from services.webhooks import AllowList, create_endpoint
 from tests.reading import WALKING, upload_of
@@ -241,8 +242,8 @@ def test_an_endpoint_alone_gets_the_event(tenant: Tenant) -> None:
     assert _comparison(tenant, comparison_id).status == "succeeded"
 
 
-def _pooled(pearson: float) -> transitions.Pooled:
-    return transitions.Pooled(
+def _pooled(pearson: float) -> Headline:
+    return Headline(
         pearson=pearson, mse=1.0, rmse=1.0, coverage=1.0, frames_compared=3, markers_compared=2
     )
 
