@@ -21,11 +21,10 @@ import redis
 
 from broker.drain import _HAND_ON, _NEXT, SLOTS_KEY
 from broker.queue import FINISHED_CHANNEL
-from tests.e2e.client import keyed_client, make_key, upload, wait_for
+from tests.e2e.client import keyed_client, make_key, wait_for
 from tests.e2e.stack import running_stack
-from tests.faults.conftest import hold_result_writes, wait_until_writing
+from tests.faults.conftest import hold_result_writes, upload_pair, wait_until_writing
 
-SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
 COMPARISONS = 10
 SHARE = 4
 
@@ -39,12 +38,8 @@ def test_each_comparison_a_drain_runs_is_announced_once_in_order_by_the_drains_o
     with running_stack(tmp_path, env=env, worker_concurrency=1) as stack:
         key = make_key(stack.database_url)
         with keyed_client(stack.url, key) as api:
-            recordings = []
-            for name in ("Eb015pi.c3d", "Eb015vr.c3d"):
-                response = upload(api, corpus / SAMPLE / name)
-                assert response.status_code in (200, 201), response.text
-                recordings.append(response.json()["id"])
-            pair = {"reference_id": recordings[0], "candidate_id": recordings[1]}
+            reference_id, candidate_id = upload_pair(api, corpus)
+            pair = {"reference_id": reference_id, "candidate_id": candidate_id}
 
             client = redis.Redis.from_url(stack.redis_url)
             pubsub = client.pubsub()

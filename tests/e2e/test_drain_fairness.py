@@ -18,10 +18,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.e2e.client import keyed_client, make_key, upload, wait_for_batch
+from tests.e2e.client import keyed_client, make_key, wait_for_batch
 from tests.e2e.stack import Stack, running_stack
+from tests.faults.conftest import upload_pair
 
-SAMPLE = "kineticstoolkit/data/c3d_test_suite/Sample01"
 CLIENTS = 6  # three per worker process: ids always wait
 BATCH_PAIRS = 30
 
@@ -41,12 +41,8 @@ def test_a_batch_completes_while_interactive_comparisons_stream_continuously(
 ) -> None:
     key = make_key(stack.database_url)
     with keyed_client(stack.url, key) as api:
-        ids = []
-        for name in ("Eb015pi.c3d", "Eb015vr.c3d"):
-            response = upload(api, corpus / SAMPLE / name)
-            assert response.status_code in (200, 201), response.text
-            ids.append(response.json()["id"])
-    pair = {"reference_id": ids[0], "candidate_id": ids[1]}
+        reference_id, candidate_id = upload_pair(api, corpus)
+    pair = {"reference_id": reference_id, "candidate_id": candidate_id}
 
     stop = threading.Event()
     finished: list[tuple[float, str]] = []  # (when, status) of each interactive comparison
