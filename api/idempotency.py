@@ -20,7 +20,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from api.auth import request_owner
-from api.deps import AppServices
+from api.deps import AppServices, services_of
 from api.problems import Problem, field_error
 from services import idempotency
 from services.idempotency import IdempotencyKeyInUse, IdempotencyKeyReused, StoredResponse
@@ -117,7 +117,7 @@ async def get_idempotency(  # async: called in the loop, not a thread (api.deps)
     # solves a declared one again for each dependency that declares it (caching
     # only its value), and the endpoints declare both already (the 401 and the
     # security scheme in OpenAPI come from their ``TenantDep``).
-    services: AppServices = request.app.state.services
+    services = services_of(request)
     tenant_id = (await request_owner(request)).tenant_id
     key = idempotency_key
     if key is not None and not (

@@ -58,10 +58,11 @@ celery_app.conf.update(
 class WorkerServices:
     engine: Engine
     session_factory: sessionmaker[Session]
-    # A comparison run's own writes only (worker.comparisons.run_one): on their
-    # own engine, asynchronous commit unless C3DSIM_RUN_ASYNCHRONOUS_COMMIT is
-    # off (services.comparison_runs says why they may be). Everything else
-    # (batches, webhook deliveries) commits on the engine above, synchronously.
+    # A comparison run's own writes only (worker.comparisons.run_one, and a batch
+    # item's comparison): on their own engine, asynchronous commit unless
+    # C3DSIM_RUN_ASYNCHRONOUS_COMMIT is off (services.comparison_runs says why they
+    # may be). Everything else (batch bookkeeping, webhook deliveries) commits on the
+    # engine above, synchronously.
     run_engine: Engine
     run_sessions: sessionmaker[Session]
     run_single_statements: Callable[[], Connection]  # autocommit connections
